@@ -1,0 +1,1 @@
+"""The rollout store: one HDF5 file per rollout."""

@@ -1,0 +1,1 @@
+"""The seven LIBERO-Plus shift types as Gymnasium wrappers."""

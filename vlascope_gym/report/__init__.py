@@ -1,0 +1,1 @@
+"""Reports of `vlascope evaluate`: Markdown and JSON tables and PNG plots."""

@@ -1,0 +1,1 @@
+"""Gymnasium wrappers: RiskMonitorWrapper and RolloutRecorder."""

@@ -1,0 +1,40 @@
+"""Scene hooks: how shift wrappers change a scene from inside ``reset``.
+
+A Gymnasium wrapper only sees ``reset`` from the outside, but most shifts must act at a
+particular moment inside it: a layout shift moves the placement regions before the objects
+are sampled, a robot shift offsets the joints after the initial state is set and before the
+settling actions run, and visual shifts change the camera, lights or textures before the
+first observation is rendered (so that the observation ``reset`` returns already shows the
+shift).
+
+A wrapper draws its parameters in its own ``reset`` (from the seeded generator), stores them
+on its hook, registers the hook once with ``env.unwrapped.add_scene_hook(hook)`` and then
+calls the inner ``reset``. The scene env calls every registered hook, in registration
+order, at each phase below. A hook must set absolute values at every reset (record the
+model's defaults the first time it touches them), because the env may reuse its model
+between resets.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class SceneHook:
+    """Base class: every phase does nothing unless overridden."""
+
+    def adjust_regions(self, env: Any, regions: dict[str, Any]) -> None:
+        """Before the objects are placed: change the placement regions in place.
+
+        Only scenes with placement regions (the built-in LIBERO-Spatial scene) call it.
+        """
+
+    def after_placement(self, env: Any) -> None:
+        """After the initial state is set and before the settling actions run."""
+
+    def before_observation(self, env: Any) -> None:
+        """After the settling actions, before the first observation is rendered."""
+
+    def shift_info(self) -> dict[str, Any] | None:
+        """The shift this hook applied at the last reset, for ``info["shift"]``."""
+        return None

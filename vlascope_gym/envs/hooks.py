@@ -34,7 +34,3 @@ class SceneHook:
 
     def before_observation(self, env: Any) -> None:
         """After the settling actions, before the first observation is rendered."""
-
-    def shift_info(self) -> dict[str, Any] | None:
-        """The shift this hook applied at the last reset, for ``info["shift"]``."""
-        return None

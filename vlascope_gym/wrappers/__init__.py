@@ -1,1 +1,5 @@
 """Gymnasium wrappers: RiskMonitorWrapper and RolloutRecorder."""
+
+from vlascope_gym.wrappers.recorder import RolloutRecorder
+
+__all__ = ["RolloutRecorder"]

@@ -267,3 +267,12 @@ def test_constructor_validation(tmp_path):
         obs, _ = rec.reset(seed=0)
         agent.reset()
         rec.step(agent.act(obs).action)
+
+
+def test_docstring_example_runs():
+    import doctest
+
+    from vlascope_gym.wrappers import recorder
+
+    result = doctest.testmod(recorder)
+    assert result.failed == 0 and result.attempted > 10

@@ -423,3 +423,14 @@ def test_kill_9_leaves_only_complete_rollouts(tmp_path):
     # Whatever the kills left behind is a hidden temporary, which no reader lists.
     assert all(is_partial(p) for p in tmp_path.iterdir() if p.name.startswith("."))
     print(f"{len(ds)} rollouts, killed mid-write {kills_mid_write}/6 times")
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    from vlascope_gym.data import dataset, writer
+
+    for module in (writer, dataset):
+        result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+        assert result.failed == 0, module.__name__
+    assert doctest.testmod(writer).attempted > 0

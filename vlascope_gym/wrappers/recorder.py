@@ -209,8 +209,8 @@ class RolloutRecorder(gym.Wrapper):
         ep["instruction"] = _instruction(obs, info, self.default_instruction)
         ep["original_instruction"] = info.get("original_instruction", info.get("instruction"))
         shift = dict(info.get("shift") or {"type": IN_DISTRIBUTION})
-        if "shifts" in info:  # composed shifts: keep the full list
-            shift["shifts"] = info["shifts"]
+        if len(info.get("shifts", ())) > 1:  # composed shifts: keep every one
+            shift["shifts"] = list(info["shifts"])
         if shift.get("type") not in CATEGORIES:
             raise ValueError(
                 f"RolloutRecorder: info['shift']['type'] is {shift.get('type')!r}; expected one "

@@ -306,6 +306,19 @@ def test_writer_checks_settings_against_existing_store(tmp_path):
     assert list_rollout_ids(tmp_path) == ["r0000", "r0001"]
 
 
+def test_two_writers_creating_one_store(tmp_path):
+    """Workers that start together: the first write creates dataset.json, the others adopt it."""
+    a = RolloutWriter(tmp_path, agent={"name": "tiny"})
+    b = RolloutWriter(tmp_path, agent={"name": "tiny"})
+    odd = RolloutWriter(tmp_path, agent={"name": "other"})
+    b.write(make_rollout(1))
+    assert not a.contains("r0000") and a.contains("r0001")  # a has adopted b's store
+    a.write(make_rollout(0))
+    with pytest.raises(StoreMismatchError, match="agent: the store has {'name': 'tiny'}"):
+        odd.write(make_rollout(2))
+    assert RolloutDataset(tmp_path, strict=True).rollout_ids == ["r0000", "r0001"]
+
+
 def test_writer_rejects_bad_input_and_keeps_files(tmp_path):
     writer = write_store(tmp_path, 2)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}

@@ -142,6 +142,8 @@ class RolloutWriter:
     def contains(self, rollout_id: str) -> bool:
         """Whether the store holds a valid rollout file for ``rollout_id``."""
         path = rollout_path(self.path, rollout_id)
+        if self.manifest is None and (self.path / MANIFEST_NAME).exists():
+            self._adopt(load_manifest(self.path))  # another writer created the store since
         if self.manifest is None or not path.exists():
             return False
         try:

@@ -1,1 +1,55 @@
-"""The built-in LIBERO-Spatial scene on robosuite, and an adapter for a real LIBERO install."""
+"""The built-in LIBERO-Spatial scene on robosuite, and an adapter for a real LIBERO install.
+
+The task specs, regions and scene hooks import without the simulator; the env classes load
+robosuite when first accessed (``vlascope_gym.envs.LiberoSpatialEnv``), so code that only
+reads task specs stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from vlascope_gym.envs.hooks import SceneHook
+from vlascope_gym.envs.tasks import (
+    LIBERO_SPATIAL_TASKS,
+    NUM_INIT_STATES,
+    OBJECT_REGIONS,
+    TABLE_OFFSET,
+    TABLE_REGIONS,
+    ObjectRegion,
+    Region,
+    TaskSpec,
+    get_task,
+)
+
+_LAZY = {
+    "RobosuiteGymEnv": "vlascope_gym.envs.adapter",
+    "LiberoSpatialEnv": "vlascope_gym.envs.libero_spatial",
+    "LiberoSpatialScene": "vlascope_gym.envs.scene",
+    "DISTRACTORS": "vlascope_gym.envs.scene",
+}
+
+__all__ = [
+    "LIBERO_SPATIAL_TASKS",
+    "NUM_INIT_STATES",
+    "OBJECT_REGIONS",
+    "TABLE_OFFSET",
+    "TABLE_REGIONS",
+    "ObjectRegion",
+    "Region",
+    "SceneHook",
+    "TaskSpec",
+    "get_task",
+    *_LAZY,
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -111,7 +111,9 @@ def main() -> None:
 
     n = args.rollouts
     med = {k: statistics.median(v) / n for k, v in times.items()}  # seconds per rollout
-    size = f"{mb:.2f} MB of arrays" + (" + 221 JPEG frames" if frames else "")
+    size = f"{mb:.2f} MB of arrays" + (
+        " + 221 JPEG frames of 224 px, encoded inside write()" if frames else ""
+    )
     print(f"\nrollout: T={T}, d_h={D_H} float16, z0 {D_Z0} float32 ({size}); "
           f"median of {args.repeats} x {n}")  # fmt: skip
     print(f"{'':14}{'ms/rollout':>12}{'rollouts/s':>12}{'MB/s':>10}{'x raw':>8}")

@@ -184,6 +184,9 @@ def test_duplicate_id_fails_before_the_episode(tmp_path):
     base = PointReach()
     env = RolloutRecorder(base, agent=agent, path=tmp_path)
     run_episode(env, agent, seed=0, options={"rollout_id": "a"})
+    # Steps past the end pass through, and nothing more is written.
+    env.step(np.zeros(7, np.float32))
+    assert len(env.written) == 1
     with pytest.raises(FileExistsError, match="a.h5 already holds rollout 'a'"):
         env.reset(seed=0, options={"rollout_id": "a"})
     assert len(base.seen_options) == 1  # the env was not even reset
@@ -209,6 +212,8 @@ def test_unfinished_episode_is_not_recorded(tmp_path):
 def test_agent_misuse_is_a_clear_error_and_the_env_stays_usable(tmp_path):
     agent = TinyAgent()
     env = RolloutRecorder(PointReach(), agent=agent, path=tmp_path)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(7, np.float32))
     obs, _ = env.reset(seed=0)
     agent.reset()
     with pytest.raises(RuntimeError, match="last_step is NoneType at step 1; call agent.act"):

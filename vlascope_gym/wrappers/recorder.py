@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -21,6 +22,26 @@ from vlascope_gym.taxonomy import CATEGORIES, IN_DISTRIBUTION
 _OWN_OPTIONS = ("rollout_id",)
 
 
+@dataclass
+class _Episode:
+    """What the recorder gathers between a reset and the end of the episode."""
+
+    rollout_id: str
+    task_id: int
+    seed: int | None
+    init_state_id: int | None
+    instruction: str
+    original_instruction: str | None
+    shift: dict[str, Any]
+    z0: np.ndarray | None = None
+    commands: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    representations: list[np.ndarray] = field(default_factory=list)
+    frames: list[bytes] = field(default_factory=list)
+    last_step: AgentStep | None = None
+    broken: bool = False
+
+
 class RolloutRecorder(gym.Wrapper):
     """Records every finished episode of a VLA policy as one file of a rollout store.
 
@@ -29,7 +50,8 @@ class RolloutRecorder(gym.Wrapper):
     to the env; when the episode ends (``terminated`` or ``truncated``) it writes the
     rollout atomically with ``success = info["success"]`` of the last step. It changes
     nothing the env or the agent do. An episode abandoned by an early ``reset`` or by
-    ``close`` is not recorded (a warning says so), since its outcome is unknown.
+    ``close`` is not recorded (a warning says so), since its outcome is unknown; steps
+    after the end pass through unrecorded.
 
     Per-episode metadata comes from where it is known:
 
@@ -144,7 +166,8 @@ class RolloutRecorder(gym.Wrapper):
         )
         self.written: list[Path] = []
         """The files written so far, in order."""
-        self._episode: dict[str, Any] | None = None
+        self._episode: _Episode | None = None
+        self._was_reset = False
         self._auto_n = 0
 
     @property
@@ -162,10 +185,10 @@ class RolloutRecorder(gym.Wrapper):
 
     def _discard(self, why: str) -> None:
         ep = self._episode
-        if ep is not None and ep["commands"] and not ep.get("broken"):
+        if ep is not None and ep.commands and not ep.broken:
             warnings.warn(
-                f"RolloutRecorder: episode {ep['rollout_id']} was not recorded: {why} after "
-                f"{len(ep['commands'])} steps, before it terminated or truncated",
+                f"RolloutRecorder: episode {ep.rollout_id} was not recorded: {why} after "
+                f"{len(ep.commands)} steps, before it terminated or truncated",
                 stacklevel=3,
             )
         self._episode = None
@@ -190,24 +213,13 @@ class RolloutRecorder(gym.Wrapper):
                     "done) or overwrite=True"
                 )
         obs, info = self.env.reset(seed=seed, options=env_options)
-        ep: dict[str, Any] = {
-            "rollout_id": rollout_id,
-            "seed": None if seed is None else int(seed),
-            "init_state_id": (env_options or {}).get("init_state_id", info.get("init_state_id")),
-            "task_id": info.get("task_id", self.default_task_id),
-            "commands": [],
-            "actions": [],
-            "representations": [],
-            "frames": [],
-            "z0": None,
-        }
-        if ep["task_id"] is None:
+        self._was_reset = True
+        task_id = info.get("task_id", self.default_task_id)
+        if task_id is None:
             raise ValueError(
                 "RolloutRecorder: info from reset() has no 'task_id'; pass task_id= to the "
                 "recorder for an env that does not report one"
             )
-        ep["instruction"] = _instruction(obs, info, self.default_instruction)
-        ep["original_instruction"] = info.get("original_instruction", info.get("instruction"))
         shift = dict(info.get("shift") or {"type": IN_DISTRIBUTION})
         if len(info.get("shifts", ())) > 1:  # composed shifts: keep every one
             shift["shifts"] = list(info["shifts"])
@@ -216,43 +228,50 @@ class RolloutRecorder(gym.Wrapper):
                 f"RolloutRecorder: info['shift']['type'] is {shift.get('type')!r}; expected one "
                 f"of {', '.join(CATEGORIES)}"
             )
-        ep["shift"] = shift
+        self._episode = _Episode(
+            rollout_id=rollout_id,
+            task_id=task_id,
+            seed=None if seed is None else int(seed),
+            init_state_id=(env_options or {}).get("init_state_id", info.get("init_state_id")),
+            instruction=_instruction(obs, info, self.default_instruction),
+            original_instruction=info.get("original_instruction", info.get("instruction")),
+            shift=shift,
+        )
         if self.record_frames:
-            ep["frames"].append(self._jpeg(obs))
-        self._episode = ep
+            self._episode.frames.append(self._jpeg(obs))
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        ep = self._episode
-        if ep is None:
+        if not self._was_reset:
             raise RuntimeError("RolloutRecorder: call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if ep.get("broken"):
+        ep = self._episode
+        if ep is None or ep.broken:  # stepping past the end, or an episode that cannot be kept
             return obs, reward, terminated, truncated, info
         try:
             self._record(ep, action, info, obs)
         except Exception:
-            ep["broken"] = True  # the env is fine; this episode can no longer be recorded
+            ep.broken = True  # the env is fine; this episode can no longer be recorded
             raise
         if terminated or truncated:
             self._episode = None
             self._write(ep, success=bool(info["success"]))
         return obs, reward, terminated, truncated, info
 
-    def _record(self, ep: dict[str, Any], action: Any, info: dict[str, Any], obs: Any) -> None:
+    def _record(self, ep: _Episode, action: Any, info: dict[str, Any], obs: Any) -> None:
         step = self.agent.last_step
-        k = len(ep["commands"]) + 1
+        k = len(ep.commands) + 1
         if not isinstance(step, AgentStep):
             raise RuntimeError(
                 f"RolloutRecorder: agent.last_step is {type(step).__name__} at step {k}; call "
                 "agent.act(obs) before each env.step()"
             )
-        if step is ep.get("last_step"):
+        if step is ep.last_step:
             raise RuntimeError(
                 f"RolloutRecorder: agent.last_step did not change between steps {k - 1} and {k}; "
                 "call agent.act(obs) once per env.step() and send its action"
             )
-        ep["last_step"] = step
+        ep.last_step = step
         if "success" not in info:
             raise KeyError(
                 "RolloutRecorder: the env's step info has no 'success'; the recorder needs it "
@@ -265,8 +284,8 @@ class RolloutRecorder(gym.Wrapper):
                     "reset; call agent.reset() after env.reset() so that its first act() "
                     "returns z0"
                 )
-            ep["z0"] = np.array(step.initial, dtype=np.float32).reshape(-1)
-            self._check_dims(ep["z0"], np.shape(step.representation))
+            ep.z0 = np.array(step.initial, dtype=np.float32).reshape(-1)
+            self._check_dims(ep.z0, np.shape(step.representation))
         command = np.array(step.command, dtype=np.float32)
         env_action = np.array(action, dtype=np.float32)
         rep = np.array(step.representation, dtype=np.float32)
@@ -275,17 +294,17 @@ class RolloutRecorder(gym.Wrapper):
                 f"RolloutRecorder: command and action must be (7,), got {command.shape} and "
                 f"{env_action.shape} at step {k}"
             )
-        if rep.ndim != 1 or (ep["representations"] and rep.shape != ep["representations"][0].shape):
-            first = ep["representations"][0].shape if ep["representations"] else "(d_h,)"
+        expected = ep.representations[0].shape if ep.representations else None
+        if rep.ndim != 1 or (expected is not None and rep.shape != expected):
             raise ValueError(
                 f"RolloutRecorder: representation at step {k} has shape {rep.shape}, expected "
-                f"{first}"
+                f"{expected or '(d_h,)'}"
             )
-        ep["commands"].append(command)
-        ep["actions"].append(env_action)
-        ep["representations"].append(rep)
+        ep.commands.append(command)
+        ep.actions.append(env_action)
+        ep.representations.append(rep)
         if self.record_frames:
-            ep["frames"].append(self._jpeg(obs))
+            ep.frames.append(self._jpeg(obs))
 
     def _check_dims(self, z0: np.ndarray, rep_shape: tuple[int, ...]) -> None:
         """Fail at the first step, not at the end of the episode, if the store cannot take it."""
@@ -299,25 +318,24 @@ class RolloutRecorder(gym.Wrapper):
                 f"({m.representation_dim},): record this agent into another directory"
             )
 
-    def _write(self, ep: dict[str, Any], *, success: bool) -> None:
-        shift = ep["shift"]
+    def _write(self, ep: _Episode, *, success: bool) -> None:
         rollout = Rollout(
-            rollout_id=ep["rollout_id"],
-            task_id=ep["task_id"],
-            category=shift["type"],
-            instruction=ep["instruction"],
-            z0=ep["z0"],
-            commands=np.stack(ep["commands"]),
-            representations=np.stack(ep["representations"]),
+            rollout_id=ep.rollout_id,
+            task_id=ep.task_id,
+            category=ep.shift["type"],
+            instruction=ep.instruction,
+            z0=ep.z0,
+            commands=np.stack(ep.commands),
+            representations=np.stack(ep.representations),
             success=success,
-            shift=shift,
-            level=shift.get("level"),
-            init_state_id=ep["init_state_id"],
-            seed=ep["seed"],
-            actions=np.stack(ep["actions"]),
-            original_instruction=ep["original_instruction"],
+            shift=ep.shift,
+            level=ep.shift.get("level"),
+            init_state_id=ep.init_state_id,
+            seed=ep.seed,
+            actions=np.stack(ep.actions),
+            original_instruction=ep.original_instruction,
         )
-        frames = ep["frames"] if self.record_frames else None
+        frames = ep.frames if self.record_frames else None
         self.written.append(self.writer.write(rollout, frames=frames))
 
     def _jpeg(self, obs: Any) -> bytes:

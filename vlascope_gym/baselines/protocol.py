@@ -1,0 +1,388 @@
+"""The paper's baseline protocol: leave-one-task-out, inner selection, refit, several seeds.
+
+For each outer fold (one task held out), the nine training tasks are split once more:
+eight train every candidate configuration and one, the *validation task*, selects the
+configuration with the highest ROC-AUC at step 60 (``selection_step``); the chosen one
+is refitted on all nine tasks and scores the held-out task. Pooled held-out scores give
+ROC-AUC at each step on the rollouts still active there (``T > k``); neural baselines
+repeat all of it for each seed and report the mean and the spread.
+
+Choices where the paper is silent (documented here and tested):
+
+- The validation task of the fold holding out task ``h`` is the first training task after
+  ``h`` in cyclic task order whose rollouts active at the selection step include both
+  outcomes (so ROC-AUC is defined). Across the ten folds every task serves once, as far
+  as the outcomes allow. When no training task qualifies, selection is skipped: the first
+  candidate is refitted and the fold's record says why.
+- ActProbe's early stopping watches the validation task's loss while candidates train;
+  the refit on nine tasks has no validation data, so it trains for the early-stopping
+  epoch found there, on the same cosine schedule.
+- ROC-AUC over seeds: the mean, the sample standard deviation (``ddof=1``, 0 for one
+  seed), the minimum and the maximum of the per-seed pooled ROC-AUCs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from sklearn.metrics import roc_auc_score
+from tqdm.auto import tqdm
+
+from vlascope_gym.baselines.latency import MODES, latency_samples, pick_cases, summarise
+from vlascope_gym.baselines.registry import BaselineSpec, get_baseline
+from vlascope_gym.scoring.rollout import Rollout
+
+DEFAULT_STEPS: tuple[int, ...] = (10, 30, 60, 90, 120, 160, 200, 219)
+"""The fixed checkpoints of the paper's Table risk_fixed_steps."""
+
+TypePredictor = Callable[[Sequence[Rollout], Sequence[Rollout]], Sequence[str]]
+"""``f(train, test) -> predicted OOD type of each test rollout``, fitted on ``train``."""
+
+
+def scores_at_step(
+    predictions: Mapping[str, np.ndarray], rollouts: Sequence[Rollout], step: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Labels and scores at ``step`` of the rollouts still active there (``T > step``)."""
+    active = [r for r in rollouts if r.T > step]
+    y = np.array([r.failed for r in active], dtype=int)
+    s = np.array([predictions[r.rollout_id][step - 1] for r in active], dtype=np.float64)
+    return y, s
+
+
+def roc_auc_at_step(
+    predictions: Mapping[str, np.ndarray], rollouts: Sequence[Rollout], step: int
+) -> float | None:
+    """ROC-AUC at ``step`` on the active rollouts; None where it is undefined (one class,
+    or a baseline that does not score that early)."""
+    y, s = scores_at_step(predictions, rollouts, step)
+    if len(np.unique(y)) < 2 or not np.isfinite(s).all():
+        return None
+    return float(roc_auc_score(y, s))
+
+
+@dataclass
+class Selection:
+    """What the inner selection of one outer fold tried and chose."""
+
+    held_out_task: int
+    validation_task: int | None
+    candidates: list[dict[str, Any]]
+    chosen: dict[str, Any]
+    refit_epochs: int | None = None
+    note: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "held_out_task": self.held_out_task,
+            "validation_task": self.validation_task,
+            "candidates": self.candidates,
+            "chosen": self.chosen,
+            "refit_epochs": self.refit_epochs,
+            "note": self.note,
+        }
+
+
+def choose_validation_task(
+    train: Sequence[Rollout], held_out_task: int, step: int = 60
+) -> int | None:
+    """The validation task of a fold (see the module notes), or None if none qualifies."""
+    tasks = sorted({r.task_id for r in train})
+    ordered = [t for t in tasks if t > held_out_task] + [t for t in tasks if t < held_out_task]
+    for t in ordered:
+        outcomes = {r.failed for r in train if r.task_id == t and r.T > step}
+        if len(outcomes) == 2 and len(tasks) > 1:
+            return t
+    return None
+
+
+def _fit(spec: BaselineSpec, model, rollouts, types, validation=None):
+    kwargs: dict[str, Any] = {}
+    if spec.context == "type":
+        kwargs["types"] = [types[r.rollout_id] for r in rollouts]
+    if spec.early_stopping and validation is not None:
+        kwargs["validation"] = validation
+    return model.fit(rollouts, **kwargs)
+
+
+def _predict(spec: BaselineSpec, model, rollouts, types) -> dict[str, np.ndarray]:
+    ood_types = [types[r.rollout_id] for r in rollouts] if spec.context == "type" else None
+    preds = model.predict_rollouts(rollouts, ood_types=ood_types)
+    return {r.rollout_id: p for r, p in zip(rollouts, preds, strict=True)}
+
+
+def select_and_refit(
+    spec: BaselineSpec | str,
+    train: Sequence[Rollout],
+    *,
+    held_out_task: int,
+    seed: int = 0,
+    epochs: int | None = None,
+    selection_step: int = 60,
+    types: Mapping[str, str] | None = None,
+):
+    """The inner protocol of one outer fold. Returns ``(fitted model, Selection)``.
+
+    ``types`` maps rollout ids to predicted OOD types (for the type-context baseline: the
+    training-side predictions, made without each rollout's own task).
+    """
+    spec = get_baseline(spec) if isinstance(spec, str) else spec
+    train = list(train)
+    if spec.context == "type" and types is None:
+        raise ValueError(f"{spec.name} conditions on the predicted type: pass types=")
+    val_task = choose_validation_task(train, held_out_task, selection_step)
+    candidates: list[dict[str, Any]] = []
+    chosen, refit_epochs, note = dict(spec.grid[0]), None, ""
+    needs_inner = len(spec.grid) > 1 or spec.early_stopping
+    if val_task is None:
+        note = (
+            f"selection skipped: no training task has both outcomes among its rollouts "
+            f"active at step {selection_step}; refitted the first candidate"
+        )
+    elif needs_inner:
+        inner = [r for r in train if r.task_id != val_task]
+        val = [r for r in train if r.task_id == val_task]
+        best_auc = -np.inf
+        for params in spec.grid:
+            model = _fit(spec, spec.build(params, seed=seed, epochs=epochs), inner, types, val)
+            auc = roc_auc_at_step(_predict(spec, model, val, types), val, selection_step)
+            log = getattr(model, "training_log_", None)
+            best_epoch = None if log is None else log.best_epoch
+            candidates.append({"params": dict(params), "roc_auc": auc, "best_epoch": best_epoch})
+            if auc is not None and auc > best_auc:
+                best_auc, chosen = auc, dict(params)
+                refit_epochs = best_epoch if spec.early_stopping else None
+    final_params = dict(chosen)
+    if refit_epochs is not None:
+        final_params["train_epochs"] = refit_epochs
+    model = _fit(spec, spec.build(final_params, seed=seed, epochs=epochs), train, types)
+    return model, Selection(held_out_task, val_task, candidates, chosen, refit_epochs, note)
+
+
+def loto_types(rollouts: Sequence[Rollout], type_predictor: TypePredictor) -> dict[str, str]:
+    """Each rollout's type as predicted by ``type_predictor`` fitted without its task."""
+    out: dict[str, str] = {}
+    for task in sorted({r.task_id for r in rollouts}):
+        train = [r for r in rollouts if r.task_id != task]
+        test = [r for r in rollouts if r.task_id == task]
+        predicted = list(type_predictor(train, test))
+        if len(predicted) != len(test):
+            raise ValueError(
+                f"type_predictor returned {len(predicted)} types for {len(test)} rollouts"
+            )
+        out.update({r.rollout_id: t for r, t in zip(test, predicted, strict=True)})
+    return out
+
+
+@dataclass
+class BaselineResult:
+    """The pooled held-out scores of one baseline, per seed, with what selection chose."""
+
+    name: str
+    label: str
+    seeds: tuple[int, ...]
+    predictions: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    selections: dict[int, list[Selection]] = field(default_factory=dict)
+    latency: dict[str, dict[int, dict]] | None = None
+    rollouts: list[Rollout] = field(default_factory=list, repr=False)
+
+    def roc_auc_at(self, step: int) -> dict[str, Any]:
+        """ROC-AUC at ``step`` over seeds: mean, std, min, max, per seed, S/F counts."""
+        per_seed = [roc_auc_at_step(self.predictions[s], self.rollouts, step) for s in self.seeds]
+        y, _ = scores_at_step(self.predictions[self.seeds[0]], self.rollouts, step)
+        defined = [v for v in per_seed if v is not None]
+        full = len(defined) == len(per_seed) and defined
+        return {
+            "mean": float(np.mean(defined)) if full else None,
+            "std": (float(np.std(defined, ddof=1)) if len(defined) > 1 else 0.0) if full else None,
+            "min": float(min(defined)) if full else None,
+            "max": float(max(defined)) if full else None,
+            "per_seed": per_seed,
+            "n_success": int((y == 0).sum()),
+            "n_failure": int((y == 1).sum()),
+        }
+
+    def to_dict(self, steps: Sequence[int] = DEFAULT_STEPS) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "label": self.label,
+            "seeds": list(self.seeds),
+            "roc_auc": {str(k): self.roc_auc_at(k) for k in steps},
+            "selections": {
+                str(s): [sel.to_dict() for sel in sels] for s, sels in self.selections.items()
+            },
+            "latency": None
+            if self.latency is None
+            else {m: {str(k): v for k, v in d.items()} for m, d in self.latency.items()},
+        }
+
+
+@dataclass
+class BaselineReport:
+    """The result of :func:`evaluate_baselines`: one :class:`BaselineResult` per baseline."""
+
+    results: dict[str, BaselineResult]
+    steps: tuple[int, ...]
+    settings: dict[str, Any]
+
+    def __getitem__(self, name: str) -> BaselineResult:
+        return self.results[name]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "settings": self.settings,
+            "steps": list(self.steps),
+            "baselines": {n: r.to_dict(self.steps) for n, r in self.results.items()},
+        }
+
+    def to_markdown(
+        self, steps: Sequence[int] = (30, 60), method: Mapping[str, Any] | None = None
+    ) -> str:
+        """The paper's Table risk_baselines: ROC-AUC (mean ± std over seeds) and latency.
+
+        ``method`` adds the method's row: ``{"label": ..., "roc_auc": {k: float},
+        "latency_ms": {k: float}}``.
+        """
+        head = "| Method | " + " | ".join(f"ROC-AUC @{k} | Latency @{k} (ms)" for k in steps)
+        lines = [head + " |", "|---" + "|---:" * (2 * len(steps)) + "|"]
+        for res in self.results.values():
+            cells = []
+            for k in steps:
+                auc = res.roc_auc_at(k)
+                if auc["mean"] is None:
+                    cells.append("undefined")
+                elif len(res.seeds) > 1:
+                    cells.append(f"{auc['mean']:.4f} ± {auc['std']:.4f}")
+                else:
+                    cells.append(f"{auc['mean']:.4f}")
+                cells.append(_fmt_ms(res.latency, k))
+            lines.append(f"| {res.label} | " + " | ".join(cells) + " |")
+        if method is not None:
+            cells = []
+            for k in steps:
+                auc = method.get("roc_auc", {}).get(k)
+                cells.append("undefined" if auc is None else f"{auc:.4f}")
+                ms = method.get("latency_ms", {}).get(k)
+                cells.append("n/a" if ms is None else f"{ms:.3f}")
+            lines.append(f"| **{method.get('label', 'VLA-Scope')}** | " + " | ".join(cells) + " |")
+        return "\n".join(lines)
+
+
+def _fmt_ms(latency, k) -> str:
+    if latency is None or "stream" not in latency:
+        return "n/a"
+    v = latency["stream"].get(k, {}).get("median_ms")
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def evaluate_baselines(
+    rollouts: Sequence[Rollout],
+    baselines: Sequence[str | BaselineSpec] = ("actprobe", "safe-mlp", "safe-lstm"),
+    *,
+    seeds: Sequence[int] = (0, 1, 2),
+    epochs: int | Mapping[str, int] | None = None,
+    steps: Sequence[int] = DEFAULT_STEPS,
+    selection_step: int = 60,
+    ood_only: bool = True,
+    type_predictor: TypePredictor | None = None,
+    latency: bool = True,
+    latency_steps: Sequence[int] = (30, 60),
+    latency_cases_per_fold: int = 7,
+    progress: bool = True,
+) -> BaselineReport:
+    """Run the baseline protocol on a rollout set (see the module notes).
+
+    Args:
+        rollouts: the store's rollouts; with ``ood_only`` (the paper's risk evaluation)
+            only the OOD ones are used.
+        baselines: names (see :data:`~vlascope_gym.baselines.registry.BASELINES`) or specs.
+        seeds: neural baselines run once per seed; deterministic ones once.
+        epochs: training budget of the neural baselines (an int for all, or per name);
+            None keeps each one's full default (ActProbe 400, SAFE 1000).
+        type_predictor: how the type-context baseline gets predicted types.
+        latency: measure streaming and recompute latency with the first seed's refitted
+            models, on ``latency_cases_per_fold`` held-out rollouts per fold chosen by a
+            fixed id hash.
+    """
+    specs = [get_baseline(b) if isinstance(b, str) else b for b in baselines]
+    pool = [r for r in rollouts if r.is_ood] if ood_only else list(rollouts)
+    tasks = sorted({r.task_id for r in pool})
+    if len(tasks) < 3:
+        raise ValueError(
+            f"the baseline protocol needs rollouts from at least 3 tasks (one held out, one "
+            f"to select on, one or more to train), got {len(tasks)} ({tasks})"
+        )
+    if len({r.failed for r in pool}) < 2:
+        raise ValueError("the rollouts hold one outcome only; ROC-AUC needs both")
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise ValueError("seeds is empty; pass at least one seed, e.g. seeds=(0,)")
+    if any(s.context == "type" for s in specs) and type_predictor is None:
+        raise ValueError("a type-context baseline needs type_predictor=")
+
+    held_out_types: dict[str, str] = {}
+    train_types: dict[int, dict[str, str]] = {}
+    if any(s.context == "type" for s in specs):
+        held_out_types = loto_types(pool, type_predictor)
+        train_types = {
+            task: loto_types([r for r in pool if r.task_id != task], type_predictor)
+            for task in tasks
+        }
+
+    total = sum(len(tasks) * (len(seeds) if s.neural else 1) for s in specs)
+    bar = tqdm(total=total, desc="baselines", disable=not progress)
+    results: dict[str, BaselineResult] = {}
+    for spec in specs:
+        run_seeds = seeds if spec.neural else seeds[:1]
+        budget = epochs.get(spec.name) if isinstance(epochs, Mapping) else epochs
+        res = BaselineResult(spec.name, spec.label, run_seeds, rollouts=pool)
+        lat_models: list[tuple[Any, list[Rollout]]] = []
+        for seed in run_seeds:
+            res.predictions[seed], res.selections[seed] = {}, []
+            for task in tasks:
+                bar.set_postfix_str(f"{spec.label} seed {seed} task {task}")
+                train = [r for r in pool if r.task_id != task]
+                test = [r for r in pool if r.task_id == task]
+                model, sel = select_and_refit(
+                    spec,
+                    train,
+                    held_out_task=task,
+                    seed=seed,
+                    epochs=budget,
+                    selection_step=selection_step,
+                    types=train_types.get(task),
+                )
+                res.predictions[seed].update(_predict(spec, model, test, held_out_types))
+                res.selections[seed].append(sel)
+                if latency and seed == run_seeds[0]:
+                    lat_models.append((model, pick_cases(test, latency_cases_per_fold)))
+                bar.update()
+        if latency:
+            res.latency = _fold_latency(lat_models, latency_steps, held_out_types)
+        results[spec.name] = res
+    bar.close()
+    settings = {
+        "seeds": list(seeds),
+        "epochs": dict(epochs) if isinstance(epochs, Mapping) else epochs,
+        "selection_step": selection_step,
+        "ood_only": ood_only,
+        "n_rollouts": len(pool),
+        "tasks": tasks,
+    }
+    return BaselineReport(results, tuple(steps), settings)
+
+
+def _fold_latency(models, steps, types) -> dict[str, dict[int, dict]]:
+    """Latency pooled over folds: each fold's model times its own held-out cases."""
+    out: dict[str, dict[int, dict]] = {}
+    for mode in MODES:
+        out[mode] = {}
+        for k in steps:
+            times: list[float] = []
+            for model, cases in models:
+                times += latency_samples(model, cases, k, mode=mode, ood_types=types)
+            n = sum(r.T > k for _, cases in models for r in cases)
+            out[mode][k] = summarise(times, mode, n_rollouts=n)
+    return out

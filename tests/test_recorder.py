@@ -281,3 +281,28 @@ def test_docstring_example_runs():
 
     result = doctest.testmod(recorder)
     assert result.failed == 0 and result.attempted > 10
+
+
+def test_records_the_built_in_scene(tmp_path):
+    """The recorder on ``vlascope/LiberoSpatial-v0`` (64 px, 8 actions) with frames."""
+    import vlascope_gym  # noqa: F401 - registers the env id
+    from vlascope_gym.envs import LIBERO_SPATIAL_TASKS
+
+    env = gym.make("vlascope/LiberoSpatial-v0", task_id=1, camera_size=64, max_steps=8)
+    agent = TinyAgent()
+    rec = RolloutRecorder(env, agent=agent, path=tmp_path, record_frames=True, jpeg_quality=95)
+    try:
+        seen = run_episode(rec, agent, seed=2, options={"init_state_id": 5, "rollout_id": "s"})
+    finally:
+        rec.close()
+    ds = RolloutDataset(tmp_path, strict=True)
+    r = ds[0]
+    assert r.T == 8 == len(seen["steps"]) and r.success == seen["success"]
+    assert r.task_id == 1 and r.init_state_id == 5 and r.seed == 2 and r.category == "id"
+    assert r.instruction == LIBERO_SPATIAL_TASKS[1].instruction == r.original_instruction
+    np.testing.assert_array_equal(r.commands, np.stack([s.command for s in seen["steps"]]))
+    frames = ds.frames(0)
+    assert frames.shape == (9, 64, 64, 3)
+    assert np.abs(frames.astype(int) - np.stack(seen["images"])).mean() < 4
+    assert ds.manifest.env["id"] == "vlascope/LiberoSpatial-v0"
+    assert ds.manifest.env["kwargs"]["camera_size"] == 64 and "task_id" not in ds.manifest.env

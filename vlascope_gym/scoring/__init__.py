@@ -1,5 +1,44 @@
-"""Streaming scoring core: action features, the OOD characterizer, the risk predictor."""
+"""Streaming scoring core: action features, the OOD characterizer, the risk predictor.
 
+See ``DESIGN.md`` (section scoring) for the contract; the paper's method is in
+:class:`VLAScope`, evaluation in :func:`cross_validate`, bundles in :func:`load`.
+"""
+
+from vlascope_gym.scoring.aggregation import AGGREGATIONS, Aggregation, CumulativeMean
+from vlascope_gym.scoring.characterizer import Characterization
+from vlascope_gym.scoring.features import (
+    ACTION_FEATURE_GROUPS,
+    ACTION_FEATURE_NAMES,
+    ActionFeatureStream,
+    action_feature_prefixes,
+    action_features,
+)
+from vlascope_gym.scoring.model import VLAScope
 from vlascope_gym.scoring.rollout import Rollout
+from vlascope_gym.scoring.session import RiskContributions, RiskSession, SessionSnapshot
+from vlascope_gym.scoring.synthetic import SyntheticRollouts, make_synthetic_rollouts
+from vlascope_gym.scoring.validation import CVReport, RolloutPrediction, cross_validate
+from vlascope_gym.taxonomy import SHIFT_TYPES
 
-__all__ = ["Rollout"]
+__all__ = [
+    "ACTION_FEATURE_GROUPS",
+    "ACTION_FEATURE_NAMES",
+    "AGGREGATIONS",
+    "SHIFT_TYPES",
+    "ActionFeatureStream",
+    "Aggregation",
+    "CVReport",
+    "Characterization",
+    "CumulativeMean",
+    "RiskContributions",
+    "RiskSession",
+    "Rollout",
+    "RolloutPrediction",
+    "SessionSnapshot",
+    "SyntheticRollouts",
+    "VLAScope",
+    "action_feature_prefixes",
+    "action_features",
+    "cross_validate",
+    "make_synthetic_rollouts",
+]

@@ -1,0 +1,176 @@
+"""The OOD characterizer (the paper's Module 1): ID/OOD score, shift type and gate from ``z0``.
+
+``z0 = [mean image tokens, mean text tokens]`` (``2 * d_model``). Two separately trained
+logistic regressions read it:
+
+* the binary classifier leaves the image half unstandardised and standardises the text half
+  then multiplies it by ``text_weight`` (0.005); LIBLINEAR, ``C = 1``, tol ``1e-4``, 4,000
+  iterations, class-balanced; trained on in-distribution and OOD rollouts; its OOD-class
+  probability is the OOD score ``d(z0)``;
+* the type classifier standardises ``z0`` and uses L-BFGS with 3,000 iterations,
+  class-balanced; trained on OOD rollouts only.
+
+The gate admits a rollout to the risk predictor when ``d(z0) > threshold`` (0.5).
+Both are scikit-learn pipelines, so their preprocessing travels with them into ONNX.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.compose import ColumnTransformer
+from sklearn.linear_model import LogisticRegression
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from vlascope_gym.taxonomy import SHIFT_TYPES
+
+Z0_PARTS: tuple[str, ...] = ("image", "text")
+
+
+class ConstantScaler(TransformerMixin, BaseEstimator):
+    """Multiply every feature by a fixed ``factor`` (nothing is learned).
+
+    The binary characterizer weights the standardised text half of ``z0`` by 0.005 with
+    it; :mod:`vlascope_gym.scoring.export` registers its ONNX converter (one ``Mul``).
+
+    Example:
+        >>> import numpy as np
+        >>> ConstantScaler(0.5).fit_transform(np.array([[2.0, 4.0]])).tolist()
+        [[1.0, 2.0]]
+    """
+
+    def __init__(self, factor: float = 1.0) -> None:
+        self.factor = factor
+
+    def fit(self, X, y=None):
+        validate_data(self, X, reset=True)
+        return self
+
+    def transform(self, X):
+        check_is_fitted(self, "n_features_in_")
+        return validate_data(self, X, reset=False) * float(self.factor)
+
+
+def check_z0_parts(parts) -> tuple[str, ...]:
+    """Validate the ``ood_inputs`` parameter: a non-empty subset of ``("image", "text")``."""
+    parts = tuple(parts)
+    if not parts or any(p not in Z0_PARTS for p in parts) or len(set(parts)) != len(parts):
+        raise ValueError(f"ood_inputs must be a non-empty subset of {Z0_PARTS}, got {parts!r}")
+    return tuple(p for p in Z0_PARTS if p in parts)
+
+
+def _half(part: str, d_model: int) -> slice:
+    return slice(0, d_model) if part == "image" else slice(d_model, 2 * d_model)
+
+
+def make_binary_classifier(
+    d_model: int,
+    *,
+    parts=Z0_PARTS,
+    text_weight: float = 0.005,
+    C: float = 1.0,
+    tol: float = 1e-4,
+    max_iter: int = 4000,
+    random_state=None,
+) -> Pipeline:
+    """The unfitted ID/OOD pipeline: image passthrough, text standardised times weight."""
+    columns = []
+    for part in check_z0_parts(parts):
+        if part == "image":
+            columns.append(("image", "passthrough", _half(part, d_model)))
+        else:
+            text = Pipeline([("scale", StandardScaler()), ("weight", ConstantScaler(text_weight))])
+            columns.append(("text", text, _half(part, d_model)))
+    clf = LogisticRegression(
+        C=C,
+        solver="liblinear",
+        tol=tol,
+        max_iter=max_iter,
+        class_weight="balanced",
+        random_state=random_state,
+    )
+    return Pipeline([("inputs", ColumnTransformer(columns)), ("classifier", clf)])
+
+
+def make_type_classifier(
+    d_model: int,
+    *,
+    parts=Z0_PARTS,
+    C: float = 1.0,
+    tol: float = 1e-4,
+    max_iter: int = 3000,
+) -> Pipeline:
+    """The unfitted shift-type pipeline: the retained halves, standardised, L-BFGS."""
+    columns = [(p, "passthrough", _half(p, d_model)) for p in check_z0_parts(parts)]
+    clf = LogisticRegression(
+        C=C, solver="lbfgs", tol=tol, max_iter=max_iter, class_weight="balanced"
+    )
+    return Pipeline(
+        [("inputs", ColumnTransformer(columns)), ("scale", StandardScaler()), ("classifier", clf)]
+    )
+
+
+def type_indices(types) -> np.ndarray:
+    """Shift-type names to their indices in :data:`SHIFT_TYPES` (the classifiers' labels)."""
+    return np.array([SHIFT_TYPES.index(t) for t in types], dtype=np.int64)
+
+
+def type_probabilities(classifier: Pipeline, Z: np.ndarray) -> np.ndarray:
+    """``(n, 7)`` probabilities in :data:`SHIFT_TYPES` order; 0 for types never trained on."""
+    proba = classifier.predict_proba(Z)
+    out = np.zeros((len(Z), len(SHIFT_TYPES)))
+    out[:, classifier.classes_] = proba
+    return out
+
+
+@dataclass(frozen=True)
+class Characterization:
+    """What Module 1 says about one rollout's initial input.
+
+    Attributes:
+        score: OOD score ``d(z0)`` in [0, 1].
+        type: the predicted shift type (argmax of ``type_probs``), always one of
+            :data:`SHIFT_TYPES`, also when the gate is closed.
+        type_probs: probability of each shift type, in :data:`SHIFT_TYPES` order.
+        gate: ``score > threshold``: whether the risk predictor is enabled.
+    """
+
+    score: float
+    type: str
+    type_probs: dict[str, float]
+    gate: bool
+
+    @classmethod
+    def from_outputs(cls, score: float, probs: np.ndarray, threshold: float) -> Characterization:
+        probs = np.asarray(probs, dtype=np.float64)
+        return cls(
+            score=float(score),
+            type=SHIFT_TYPES[int(np.argmax(probs))],
+            type_probs={t: float(p) for t, p in zip(SHIFT_TYPES, probs, strict=True)},
+            gate=bool(score > threshold),
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "score": self.score,
+            "type": self.type,
+            "type_probs": dict(self.type_probs),
+            "gate": self.gate,
+        }
+
+
+def check_z0(z0, dim: int) -> np.ndarray:
+    """``z0`` as a float64 ``(dim,)`` array, or a ValueError naming the expected shape."""
+    z = np.asarray(z0, dtype=np.float64)
+    if z.shape != (dim,):
+        raise ValueError(
+            f"z0 must have shape ({dim},) [mean image tokens, mean text tokens], got {z.shape}"
+        )
+    if not np.isfinite(z).all():
+        bad = int(np.flatnonzero(~np.isfinite(z))[0])
+        raise ValueError(f"z0 must be finite; element {bad} is {z[bad]}")
+    return z

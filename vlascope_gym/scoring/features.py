@@ -1,0 +1,209 @@
+"""Action-prefix features: the paper's Eq. (action_statistics) and (action_feature_vector).
+
+Three views of the same 14 numbers, which agree on every prefix:
+
+* :func:`action_features` computes them from a ``(k, 7)`` block of decoded commands (the
+  from-scratch reference);
+* :func:`action_feature_prefixes` computes them for every prefix of a rollout at once (what
+  training uses);
+* :class:`ActionFeatureStream` keeps O(1) running sums and updates them one command at a
+  time (what a live session uses).
+
+A command is ``[tx, ty, tz, rx, ry, rz, g]`` as the policy decoded it, before any clipping
+or simulator transform; the gripper ``g`` is the raw decoded value and "closed" means
+``g > 0`` for the switching rate, as in the paper.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+COMMAND_DIM = 7
+"""Length of a decoded command ``[tx, ty, tz, rx, ry, rz, g]``."""
+
+N_ACTION_FEATURES = 14
+
+ACTION_FEATURE_NAMES: tuple[str, ...] = (
+    "gripper_mean",
+    "abs_tx",
+    "abs_ty",
+    "abs_tz",
+    "abs_rx",
+    "abs_ry",
+    "abs_rz",
+    "change_tx",
+    "change_ty",
+    "change_tz",
+    "change_rx",
+    "change_ry",
+    "change_rz",
+    "gripper_switch_rate",
+)
+"""The 14 features in the paper's implementation order ``[g, m_1..m_6, v_1..v_6, rho]``."""
+
+ACTION_FEATURE_GROUPS: dict[str, tuple[int, ...]] = {
+    "gripper": (0, 13),
+    "translation_magnitude": (1, 2, 3),
+    "rotation_magnitude": (4, 5, 6),
+    "translation_change": (7, 8, 9),
+    "rotation_change": (10, 11, 12),
+}
+"""Feature indices of each group, as used by the paper's action-feature ablations."""
+
+
+def _check_commands(commands: np.ndarray, name: str = "commands") -> np.ndarray:
+    arr = np.asarray(commands, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != COMMAND_DIM:
+        raise ValueError(f"{name} must have shape (k, {COMMAND_DIM}), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        row = int(np.argwhere(~np.isfinite(arr))[0, 0])
+        raise ValueError(f"{name} must be finite; row {row} is {arr[row].tolist()}")
+    return arr
+
+
+def action_features(commands: np.ndarray) -> np.ndarray:
+    """The 14 action features of a command prefix, computed from scratch.
+
+    Args:
+        commands: ``(k, 7)`` decoded commands of the first ``k`` executed actions, ``k >= 2``.
+
+    Returns:
+        ``(14,)`` float64 array in :data:`ACTION_FEATURE_NAMES` order.
+
+    Example:
+        >>> import numpy as np
+        >>> a = np.array([[0.1, 0, 0, 0, 0, 0, 1.0], [0.3, 0, 0, 0, 0, 0, -1.0]])
+        >>> action_features(a)[[0, 1, 7, 13]].tolist()
+        [0.0, 0.2, 0.2, 1.0]
+    """
+    a = _check_commands(commands)
+    if len(a) < 2:
+        raise ValueError(
+            f"action features need k >= 2 commands (k - 1 adjacent pairs), got k = {len(a)}"
+        )
+    closed = a[:, 6] > 0
+    return np.concatenate(
+        [
+            [a[:, 6].mean()],
+            np.abs(a[:, :6]).mean(axis=0),
+            np.abs(np.diff(a[:, :6], axis=0)).mean(axis=0),
+            [(closed[1:] != closed[:-1]).mean()],
+        ]
+    )
+
+
+def action_feature_prefixes(commands: np.ndarray) -> np.ndarray:
+    """The action features of every prefix of a rollout at once.
+
+    Row ``k - 1`` holds the features of the prefix of length ``k``; row 0 is NaN (a
+    single command has no adjacent pair). Computed from running sums in the same order as
+    :class:`ActionFeatureStream`, so the two agree bit for bit.
+
+    Args:
+        commands: ``(T, 7)`` decoded commands.
+
+    Returns:
+        ``(T, 14)`` float64 array.
+    """
+    a = _check_commands(commands)
+    T = len(a)
+    out = np.full((T, N_ACTION_FEATURES), np.nan)
+    if T < 2:
+        return out
+    k = np.arange(1, T + 1, dtype=np.float64)[:, None]
+    sums = np.cumsum(np.column_stack([a[:, 6], np.abs(a[:, :6])]), axis=0)
+    closed = a[:, 6] > 0
+    pair_terms = np.column_stack(
+        [np.abs(np.diff(a[:, :6], axis=0)), (closed[1:] != closed[:-1]).astype(np.float64)]
+    )
+    pair_sums = np.cumsum(pair_terms, axis=0)
+    out[:, :7] = sums / k
+    out[1:, 7:] = pair_sums / k[:-1]
+    return out
+
+
+class ActionFeatureStream:
+    """Running action features, updated one command at a time in O(1).
+
+    Keeps the sums of Eq. (action_statistics) and the previous command; no history.
+    :meth:`update` returns the features of the prefix seen so far; with a single command
+    the change features and the switching rate are NaN (they need an adjacent pair), the
+    magnitudes and the gripper mean are already defined.
+
+    Example:
+        >>> import numpy as np
+        >>> stream = ActionFeatureStream()
+        >>> _ = stream.update([0.1, 0, 0, 0, 0, 0, 1.0])
+        >>> stream.update([0.3, 0, 0, 0, 0, 0, -1.0])[[0, 1, 7, 13]].tolist()
+        [0.0, 0.2, 0.2, 1.0]
+        >>> stream.k
+        2
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every command."""
+        self.k = 0
+        # sums[0] = sum g, sums[1:7] = sum |a_j|; pair_sums[:6] = sum |da_j|, [6] = switches
+        self._sums = np.zeros(7)
+        self._pair_sums = np.zeros(7)
+        self._prev = np.zeros(COMMAND_DIM)
+
+    @staticmethod
+    def check_command(command: np.ndarray) -> np.ndarray:
+        """``command`` as a float64 ``(7,)`` array, or a ValueError naming what is wrong."""
+        c = np.asarray(command, dtype=np.float64)
+        if c.shape != (COMMAND_DIM,):
+            raise ValueError(
+                f"command must have shape ({COMMAND_DIM},) [tx, ty, tz, rx, ry, rz, g], "
+                f"got {c.shape}"
+            )
+        if not np.isfinite(c).all():
+            raise ValueError(f"command must be finite, got {c.tolist()}")
+        return c
+
+    def push(self, command: np.ndarray) -> None:
+        """Add a command already checked by :meth:`check_command` (no validation here)."""
+        c = command
+        if self.k:
+            self._pair_sums[:6] += np.abs(c[:6] - self._prev[:6])
+            self._pair_sums[6] += float((c[6] > 0) != (self._prev[6] > 0))
+        self._sums[0] += c[6]
+        self._sums[1:] += np.abs(c[:6])
+        self._prev[:] = c
+        self.k += 1
+
+    def update(self, command: np.ndarray) -> np.ndarray:
+        """Add one ``(7,)`` decoded command and return the ``(14,)`` features of the prefix.
+
+        A rejected command (wrong shape, NaN or inf) raises a ValueError and leaves the
+        stream unchanged.
+        """
+        self.push(self.check_command(command))
+        return self.features
+
+    @property
+    def features(self) -> np.ndarray:
+        """The ``(14,)`` features of the prefix seen so far (NaN before the first command)."""
+        out = np.full(N_ACTION_FEATURES, np.nan)
+        if self.k:
+            out[:7] = self._sums / self.k
+        if self.k > 1:
+            out[7:] = self._pair_sums / (self.k - 1)
+        return out
+
+    @property
+    def sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(sums, pair_sums)``: the running totals behind :attr:`features` (views)."""
+        return self._sums, self._pair_sums
+
+    def state(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """A copy of the stream's state, for :meth:`restore`."""
+        return self.k, self._sums.copy(), self._pair_sums.copy(), self._prev.copy()
+
+    def restore(self, state: tuple[int, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Return to a state taken by :meth:`state`."""
+        self.k = state[0]
+        self._sums[:], self._pair_sums[:], self._prev[:] = state[1], state[2], state[3]

@@ -1,0 +1,485 @@
+"""``VLAScope``: the paper's two modules as one scikit-learn-style estimator."""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections import Counter
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.pipeline import Pipeline
+from tqdm.auto import tqdm
+
+from vlascope_gym.scoring.aggregation import Aggregation
+from vlascope_gym.scoring.characterizer import (
+    Characterization,
+    check_z0,
+    check_z0_parts,
+    make_binary_classifier,
+    make_type_classifier,
+    type_indices,
+    type_probabilities,
+)
+from vlascope_gym.scoring.features import ACTION_FEATURE_GROUPS, action_feature_prefixes
+from vlascope_gym.scoring.prepared import PreparedRollouts
+from vlascope_gym.scoring.risk import (
+    RISK_FEATURE_GROUPS,
+    RepresentationProjection,
+    RiskFeatures,
+    RiskLayout,
+    RiskParameters,
+    fit_risk_classifier,
+)
+from vlascope_gym.scoring.rollout import Rollout
+from vlascope_gym.scoring.session import RiskSession
+from vlascope_gym.taxonomy import SHIFT_TYPES
+
+TRAINING_TYPES = ("predicted", "true")
+
+
+class VLAScope(BaseEstimator):
+    """OOD characterizer and streaming failure-risk predictor, fitted on rollouts.
+
+    Reproduces the paper's method with its hyperparameters as defaults; the other
+    parameters exist so that ablations and alternative aggregations run through the same
+    code (and the same :func:`~vlascope_gym.scoring.cross_validate`).
+
+    Args:
+        k_min: first scored step; representations are aggregated from this step on and the
+            risk classifier trains on prefixes ``k_min .. T-1``, each weighted
+            ``1 / (T - k_min)``.
+        n_components: PCA components of the standardised representation aggregate.
+        C: inverse L2 strength of the risk classifier (L-BFGS).
+        features: the risk input groups, a subset of ``("type", "actions",
+            "representation")``; e.g. ``("type", "actions")`` is the paper's "w/o cumulative
+            representation" and ``("actions",)`` its "actions only".
+        action_groups: the action-feature groups kept (keys of
+            :data:`~vlascope_gym.scoring.features.ACTION_FEATURE_GROUPS`); the paper's
+            "w/o gripper features" drops ``"gripper"`` (the mean and the switching rate).
+        aggregation: ``"cumulative"`` (the paper), ``"current"`` (current step only),
+            ``"ema"`` (with ``ema_alpha``) or ``"window"`` (mean of the last ``window``).
+            It applies to the representation; the action features are always prefix
+            statistics.
+        n_pca_prefixes: at most this many evenly spaced eligible prefixes per training
+            rollout are used to fit the representation standardiser and PCA.
+        training_types: ``"predicted"`` (the paper: the one-hot type of each training
+            rollout comes from a type classifier fitted in a further leave-one-task-out
+            over the training tasks) or ``"true"`` (the recorded category).
+        tol, max_iter: tolerance and iteration cap of the risk classifier.
+        ood_C, ood_max_iter: the binary ID/OOD classifier (LIBLINEAR).
+        type_C, type_max_iter: the type classifier (L-BFGS).
+        text_weight: factor on the standardised text half of ``z0`` in the binary classifier.
+        ood_inputs: the halves of ``z0`` the characterizer reads, ``("image", "text")`` or one.
+        ood_threshold: the gate ``d(z0) > ood_threshold``.
+        random_state: seed of the randomized PCA and of LIBLINEAR.
+        verbose: show progress bars while fitting.
+
+    Choices where the paper is silent, also tested: the PCA prefixes are
+    ``unique(round(linspace(k_min, T-1, min(n, T-k_min))))``; rollouts with ``T <= k_min``
+    have no eligible prefix and are left out of risk training; the PCA uses scikit-learn's
+    default solver choice (randomized for paper-scale inputs, seeded by ``random_state``).
+
+    Example:
+        >>> from vlascope_gym import scoring
+        >>> rollouts = scoring.make_synthetic_rollouts(n_tasks=3, n_id=4, n_ood=2,
+        ...     d_model=8, d_h=16, budget=40, seed=0)
+        >>> model = scoring.VLAScope(n_components=4).fit(rollouts)
+        >>> ood = model.characterize(rollouts[0].z0)
+        >>> ood.type in scoring.SHIFT_TYPES, 0.0 <= ood.score <= 1.0
+        (True, True)
+        >>> len(model.risk_params_.layout.names)
+        25
+    """
+
+    def __init__(
+        self,
+        k_min: int = 10,
+        n_components: int = 32,
+        C: float = 1.0,
+        *,
+        features: tuple[str, ...] = RISK_FEATURE_GROUPS,
+        action_groups: tuple[str, ...] = tuple(ACTION_FEATURE_GROUPS),
+        aggregation: str = "cumulative",
+        ema_alpha: float = 0.1,
+        window: int = 10,
+        n_pca_prefixes: int = 8,
+        training_types: str = "predicted",
+        tol: float = 1e-4,
+        max_iter: int = 3000,
+        ood_C: float = 1.0,
+        ood_max_iter: int = 4000,
+        type_C: float = 1.0,
+        type_max_iter: int = 3000,
+        text_weight: float = 0.005,
+        ood_inputs: tuple[str, ...] = ("image", "text"),
+        ood_threshold: float = 0.5,
+        random_state: int | None = 0,
+        verbose: bool = False,
+    ) -> None:
+        self.k_min = k_min
+        self.n_components = n_components
+        self.C = C
+        self.features = features
+        self.action_groups = action_groups
+        self.aggregation = aggregation
+        self.ema_alpha = ema_alpha
+        self.window = window
+        self.n_pca_prefixes = n_pca_prefixes
+        self.training_types = training_types
+        self.tol = tol
+        self.max_iter = max_iter
+        self.ood_C = ood_C
+        self.ood_max_iter = ood_max_iter
+        self.type_C = type_C
+        self.type_max_iter = type_max_iter
+        self.text_weight = text_weight
+        self.ood_inputs = ood_inputs
+        self.ood_threshold = ood_threshold
+        self.random_state = random_state
+        self.verbose = verbose
+        self._check_params()
+
+    # -- parameters ---------------------------------------------------------------------
+
+    def _check_params(self) -> None:
+        def positive_int(name, low):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+
+        def positive(name):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.number)) or not v > 0 or not math.isfinite(v):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+
+        positive_int("k_min", 2)
+        positive_int("n_components", 1)
+        positive_int("n_pca_prefixes", 1)
+        for name in ("max_iter", "ood_max_iter", "type_max_iter"):
+            positive_int(name, 1)
+        for name in ("C", "ood_C", "type_C", "tol", "text_weight"):
+            positive(name)
+        RiskLayout.from_params(self.features, self.action_groups, 1, self.n_components)
+        Aggregation(self.aggregation, self.ema_alpha, self.window)
+        check_z0_parts(self.ood_inputs)
+        if self.training_types not in TRAINING_TYPES:
+            raise ValueError(
+                f"training_types must be one of {TRAINING_TYPES}, got {self.training_types!r}"
+            )
+        if not 0.0 <= float(self.ood_threshold) <= 1.0:
+            raise ValueError(f"ood_threshold must be in [0, 1], got {self.ood_threshold!r}")
+
+    @property
+    def _aggregation(self) -> Aggregation:
+        return Aggregation(self.aggregation, self.ema_alpha, self.window)
+
+    @property
+    def _uses_representation(self) -> bool:
+        return "representation" in self.features
+
+    def _type_classifier(self, d_model: int) -> Pipeline:
+        return make_type_classifier(
+            d_model,
+            parts=self.ood_inputs,
+            C=self.type_C,
+            tol=self.tol,
+            max_iter=self.type_max_iter,
+        )
+
+    # -- fitting -----------------------------------------------------------------------
+
+    def prepare(self, rollouts: Iterable[Rollout]) -> PreparedRollouts:
+        """Read a collection once into the form :meth:`fit` and cross-validation reuse."""
+        self._check_params()
+        return PreparedRollouts.build(
+            rollouts,
+            k_min=self.k_min,
+            aggregation=self._aggregation if self._uses_representation else None,
+            n_pca_prefixes=self.n_pca_prefixes,
+            progress=self.verbose,
+        )
+
+    def fit(self, rollouts: Iterable[Rollout]) -> VLAScope:
+        """Fit both modules on ``rollouts`` (a Sequence is read lazily, item by item).
+
+        Needs in-distribution and OOD rollouts, at least two shift types, OOD rollouts of
+        at least two tasks (for the inner leave-one-task-out of ``training_types =
+        "predicted"``) and both outcomes among the OOD rollouts that run past ``k_min``.
+        """
+        prep = self.prepare(rollouts)
+        return self.fit_prepared(prep, np.arange(len(prep)))
+
+    def fit_prepared(self, prep: PreparedRollouts, indices) -> VLAScope:
+        """Fit on the rollouts ``indices`` of a :meth:`prepare`-d collection."""
+        self._check_params()
+        start = time.perf_counter()
+        idx = np.asarray(indices, dtype=np.int64)
+        d_model = prep.z0_dim // 2
+        is_ood = prep.is_ood[idx]
+        if is_ood.all() or not is_ood.any():
+            kind = "OOD" if is_ood.all() else "in-distribution"
+            raise ValueError(
+                "the OOD characterizer needs in-distribution and OOD rollouts; the training "
+                f"rollouts are all {kind}"
+            )
+        ood = idx[is_ood]
+        true_types = type_indices(prep.categories[ood])
+        if len(np.unique(true_types)) < 2:
+            raise ValueError(
+                "the type classifier needs OOD rollouts of at least two shift types; "
+                f"got only {SHIFT_TYPES[true_types[0]]!r}"
+            )
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always", ConvergenceWarning)
+            self.ood_classifier_ = make_binary_classifier(
+                d_model,
+                parts=self.ood_inputs,
+                text_weight=self.text_weight,
+                C=self.ood_C,
+                tol=self.tol,
+                max_iter=self.ood_max_iter,
+                random_state=self.random_state,
+            ).fit(prep.z0[idx], is_ood.astype(np.int64))
+            self.type_classifier_ = self._type_classifier(d_model).fit(prep.z0[ood], true_types)
+            train_types = self._training_types(prep, ood, true_types)
+            self.training_types_ = {
+                prep.ids[i]: SHIFT_TYPES[t] for i, t in zip(ood, train_types, strict=True)
+            }
+            n_prefixes = self._fit_risk(prep, ood, train_types)
+        caught = sorted(
+            {str(x.message).split(".")[0] for x in w if issubclass(x.category, ConvergenceWarning)}
+        )
+        for x in w:
+            if not issubclass(x.category, ConvergenceWarning):
+                warnings.warn_explicit(x.message, x.category, x.filename, x.lineno)
+        if caught:
+            warnings.warn(
+                f"VLAScope.fit: {'; '.join(caught)} (also in training_summary_['warnings'])",
+                ConvergenceWarning,
+                stacklevel=2,
+            )
+        self.d_model_ = d_model
+        self.z0_dim_ = prep.z0_dim
+        self.d_h_ = prep.d_h
+        self.training_summary_ = self._summary(prep, idx, ood, n_prefixes, caught, start)
+        return self
+
+    def _training_types(self, prep: PreparedRollouts, ood: np.ndarray, true: np.ndarray):
+        if self.training_types == "true":
+            return true
+        tasks = prep.tasks[ood]
+        groups = np.unique(tasks)
+        if len(groups) < 2:
+            raise ValueError(
+                "training_types='predicted' needs OOD rollouts of at least two tasks for the "
+                f"inner leave-one-task-out, got task {groups.tolist()}; pass "
+                "training_types='true' to train on the recorded types"
+            )
+        predicted = np.empty(len(ood), dtype=np.int64)
+        bar = tqdm(groups, desc="inner type folds", disable=not self.verbose, leave=False)
+        for task in bar:
+            held = tasks == task
+            if len(np.unique(true[~held])) < 2:
+                raise ValueError(
+                    f"inner fold without task {task}: its OOD rollouts have a single shift "
+                    "type, the type classifier needs two"
+                )
+            clf = self._type_classifier(prep.z0_dim // 2).fit(prep.z0[ood[~held]], true[~held])
+            predicted[held] = type_probabilities(clf, prep.z0[ood[held]]).argmax(axis=1)
+        return predicted
+
+    def _fit_risk(self, prep: PreparedRollouts, ood: np.ndarray, types: np.ndarray) -> int:
+        layout = RiskLayout.from_params(
+            self.features, self.action_groups, prep.d_h, self.n_components
+        )
+        eligible = prep.lengths[ood] > self.k_min
+        elig, elig_types = ood[eligible], types[eligible]
+        if len(elig) == 0:
+            raise ValueError(f"no OOD training rollout runs past k_min = {self.k_min} actions")
+        if len(np.unique(prep.failed[elig])) < 2:
+            raise ValueError(
+                "the risk predictor needs failed and successful OOD rollouts longer than "
+                f"k_min = {self.k_min}; all {len(elig)} have the same outcome"
+            )
+        ct = layout.column_transformer(self.random_state)
+        projection = None
+        if layout.use_representation:
+            blocks = [prep.subset[i] for i in elig]
+            X_sub = np.concatenate(blocks)
+            if self.n_components > min(X_sub.shape[0], prep.d_h):
+                raise ValueError(
+                    f"n_components = {self.n_components} exceeds what the representation fit "
+                    f"allows: {X_sub.shape[0]} prefixes of dimension {prep.d_h}"
+                )
+            rows_type = np.repeat(elig_types, [len(b) for b in blocks])
+            X_sub[np.arange(len(X_sub)), rows_type] = 1.0
+            ct.fit(X_sub)
+            del X_sub
+            projection = RepresentationProjection.from_pipeline(
+                ct.named_transformers_["representation"]
+            )
+        else:
+            ct.fit(np.zeros((1, layout.input_dim)))
+        features = RiskFeatures(self.k_min, layout, self._aggregation, projection)
+        X, y, w = [], [], []
+        pairs = zip(elig, elig_types, strict=True)
+        for i, t in tqdm(
+            pairs, total=len(elig), desc="risk features", disable=not self.verbose, leave=False
+        ):
+            H = prep.rollouts[i].representations if layout.use_representation else None
+            Xi = features.prefix_features(int(t), prep.actions[i], H)[:-1]
+            X.append(Xi)
+            y.append(np.full(len(Xi), int(prep.failed[i])))
+            w.append(np.full(len(Xi), 1.0 / len(Xi)))
+        scale, clf = fit_risk_classifier(
+            np.vstack(X),
+            np.concatenate(y),
+            np.concatenate(w),
+            C=self.C,
+            tol=self.tol,
+            max_iter=self.max_iter,
+        )
+        self.risk_pipeline_ = Pipeline([("features", ct), ("scale", scale), ("classifier", clf)])
+        self.risk_params_ = RiskParameters.from_pipeline(
+            self.risk_pipeline_, k_min=self.k_min, aggregation=self._aggregation
+        )
+        return sum(len(x) for x in X)
+
+    def _summary(self, prep, idx, ood, n_prefixes, caught, start) -> dict:
+        import sklearn
+
+        ood_lengths = prep.lengths[ood]
+        return {
+            "n_rollouts": int(len(idx)),
+            "n_ood": int(len(ood)),
+            "tasks": sorted(int(t) for t in np.unique(prep.tasks[idx])),
+            "categories": dict(Counter(str(c) for c in prep.categories[idx])),
+            "ood_success": int(prep.success[ood].sum()),
+            "ood_failure": int((~prep.success[ood]).sum()),
+            "ood_length": {
+                "min": int(ood_lengths.min()),
+                "median": float(np.median(ood_lengths)),
+                "max": int(ood_lengths.max()),
+            },
+            "risk_prefixes": int(n_prefixes),
+            "risk_rollouts_skipped_short": int((ood_lengths <= self.k_min).sum()),
+            "n_iter": {
+                "ood_binary": int(np.max(self.ood_classifier_[-1].n_iter_)),
+                "ood_type": int(np.max(self.type_classifier_[-1].n_iter_)),
+                "risk": int(np.max(self.risk_pipeline_[-1].n_iter_)),
+            },
+            "warnings": caught,
+            "fit_seconds": round(time.perf_counter() - start, 3),
+            "sklearn_version": sklearn.__version__,
+        }
+
+    # -- prediction ----------------------------------------------------------------------
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "risk_params_"):
+            raise ValueError("this VLAScope is not fitted yet: call fit(rollouts) first")
+
+    @property
+    def d_model(self) -> int:
+        """Half the ``z0`` length (the policy's hidden size)."""
+        self._check_fitted()
+        return self.d_model_
+
+    @property
+    def z0_dim(self) -> int:
+        self._check_fitted()
+        return self.z0_dim_
+
+    @property
+    def d_h(self) -> int:
+        """Length of the per-step representation."""
+        self._check_fitted()
+        return self.d_h_
+
+    def _check_z0_batch(self, Z0) -> np.ndarray:
+        self._check_fitted()
+        Z = np.asarray(Z0, dtype=np.float64)
+        if Z.ndim != 2 or Z.shape[1] != self.z0_dim_:
+            raise ValueError(f"z0 batch must have shape (n, {self.z0_dim_}), got {Z.shape}")
+        if not np.isfinite(Z).all():
+            raise ValueError("z0 batch must be finite")
+        return Z
+
+    def predict_ood(self, Z0) -> np.ndarray:
+        """OOD scores ``d(z0)`` of an ``(n, 2 * d_model)`` batch."""
+        return self.ood_classifier_.predict_proba(self._check_z0_batch(Z0))[:, 1]
+
+    def predict_type_proba(self, Z0) -> np.ndarray:
+        """``(n, 7)`` type probabilities in :data:`SHIFT_TYPES` order."""
+        return type_probabilities(self.type_classifier_, self._check_z0_batch(Z0))
+
+    def characterize(self, z0) -> Characterization:
+        """Module 1 on one rollout's initial representation."""
+        self._check_fitted()
+        Z = check_z0(z0, self.z0_dim_)[None]
+        return Characterization.from_outputs(
+            self.predict_ood(Z)[0], self.predict_type_proba(Z)[0], float(self.ood_threshold)
+        )
+
+    def session(self, ood_type: str | None) -> RiskSession:
+        """A fresh streaming risk session for a rollout of predicted type ``ood_type``."""
+        self._check_fitted()
+        return RiskSession(self.risk_params_, ood_type)
+
+    def predict_risk_features(self, X: np.ndarray) -> np.ndarray:
+        """Failure probabilities of model-space rows, through the fitted ``S_x`` + classifier."""
+        self._check_fitted()
+        return self.risk_pipeline_[1:].predict_proba(X)[:, 1]
+
+    def predict_risk(self, rollout: Rollout, ood_type: str | None = None) -> np.ndarray:
+        """Risks of a whole rollout at once: ``(T,)``, entry ``k - 1`` after ``k`` actions.
+
+        NaN for ``k < k_min``. ``ood_type`` defaults to the characterizer's prediction.
+        """
+        self._check_fitted()
+        if ood_type is None:
+            ood_type = self.characterize(rollout.z0).type
+        params = self.risk_params_
+        type_index = SHIFT_TYPES.index(ood_type)
+        out = np.full(rollout.T, np.nan)
+        if rollout.T >= self.k_min:
+            H = rollout.representations if params.layout.use_representation else None
+            X = params.features.prefix_features(
+                type_index, action_feature_prefixes(rollout.commands), H
+            )
+            out[self.k_min - 1 :] = self.predict_risk_features(X)
+        return out
+
+    def recompute_risk(self, ood_type: str | None, commands, representations) -> float:
+        """The paper's scorer: the risk at ``k = len(commands)``, recomputed from scratch.
+
+        Forms the raw input (one-hot type, action features over actions ``1..k``, aggregate
+        of the representations ``k_min..k``) and runs the whole scikit-learn pipeline,
+        including ``S_h`` and the PCA. Slow by design: the reference for the session.
+        """
+        self._check_fitted()
+        type_index = SHIFT_TYPES.index(ood_type) if ood_type is not None else None
+        row = self.risk_params_.features.raw_row(type_index, commands, representations)
+        return float(self.risk_pipeline_.predict_proba(row[None])[0, 1])
+
+    # -- export ------------------------------------------------------------------------
+
+    @property
+    def manifest(self) -> dict:
+        """The manifest :meth:`export` writes, without the file hashes."""
+        from vlascope_gym.scoring.export import build_manifest
+
+        self._check_fitted()
+        return build_manifest(self)
+
+    def export(self, path: str | Path, *, metadata: dict | None = None) -> Path:
+        """Write the ONNX bundle (see :func:`vlascope_gym.scoring.export.export_bundle`)."""
+        from vlascope_gym.scoring.export import export_bundle
+
+        self._check_fitted()
+        return export_bundle(self, path, metadata=metadata)

@@ -1,0 +1,166 @@
+"""One streaming pass over a rollout collection, gathering what fitting needs more than once.
+
+Rollout collections may be lazy (a ``Sequence`` whose items load from disk, or are
+generated, on access). Fitting reads each rollout's ``d_h``-dimensional representations
+twice: once here, to form the aggregates at the few prefixes that ``S_h`` and the PCA are
+fitted on, and once per fitted model, to project every step. Everything else a fit or a
+cross-validation needs (metadata, ``z0``, the per-prefix action features, those few
+aggregates) is small enough to keep, and is kept here so that cross-validation folds reuse
+it instead of reading the collection again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from vlascope_gym.scoring.aggregation import Aggregation
+from vlascope_gym.scoring.features import action_feature_prefixes
+from vlascope_gym.scoring.risk import HEAD_DIM, N_TYPES, pca_prefixes
+from vlascope_gym.scoring.rollout import Rollout
+from vlascope_gym.taxonomy import IN_DISTRIBUTION
+
+
+def as_sequence(rollouts: Iterable[Rollout]) -> Sequence[Rollout]:
+    """``rollouts`` itself if it is a Sequence (kept lazy), else a list of its items."""
+    return rollouts if isinstance(rollouts, Sequence) else list(rollouts)
+
+
+@dataclass
+class PreparedRollouts:
+    """Per-rollout quantities of a collection, gathered in one pass (see the module doc).
+
+    Attributes:
+        rollouts: the collection itself, for a later pass over the representations.
+        subset: for each OOD rollout with ``T > k_min`` (when the model uses the
+            representation), the raw risk-input rows ``[0 (type), s_k, aggregate_k]`` at
+            its :func:`~vlascope_gym.scoring.risk.pca_prefixes`; None otherwise.
+    """
+
+    rollouts: Sequence[Rollout]
+    ids: list[str]
+    tasks: np.ndarray
+    categories: np.ndarray
+    levels: list
+    success: np.ndarray
+    lengths: np.ndarray
+    z0: np.ndarray
+    actions: list[np.ndarray]
+    subset: list[np.ndarray | None]
+    d_h: int
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def is_ood(self) -> np.ndarray:
+        return self.categories != IN_DISTRIBUTION
+
+    @property
+    def failed(self) -> np.ndarray:
+        return ~self.success
+
+    @property
+    def z0_dim(self) -> int:
+        return self.z0.shape[1]
+
+    @classmethod
+    def build(
+        cls,
+        rollouts: Iterable[Rollout],
+        *,
+        k_min: int,
+        aggregation: Aggregation | None,
+        n_pca_prefixes: int,
+        progress: bool = False,
+    ) -> PreparedRollouts:
+        """Read every rollout once and keep what later stages need.
+
+        Args:
+            k_min: the first scored step.
+            aggregation: the representation aggregation, or None when the model does not
+                use the representation (no aggregates are formed then).
+            n_pca_prefixes: at most this many prefixes per OOD rollout for ``S_h``/PCA.
+
+        Raises:
+            ValueError: empty collection, duplicate ``rollout_id``, inconsistent ``z0`` or
+                representation dimensions, an odd ``z0`` dimension, non-finite values.
+        """
+        seq = as_sequence(rollouts)
+        if len(seq) == 0:
+            raise ValueError("no rollouts: pass a non-empty sequence of scoring.Rollout")
+        use_rep = aggregation is not None
+        ids, tasks, cats, levels, success, lengths = [], [], [], [], [], []
+        z0 = None
+        actions, subset = [], []
+        d_h = None
+        for i in tqdm(range(len(seq)), desc="reading rollouts", disable=not progress):
+            r = seq[i]
+            if not isinstance(r, Rollout):
+                raise TypeError(f"item {i} is a {type(r).__name__}, expected scoring.Rollout")
+            if z0 is None:
+                if r.z0.shape[0] % 2:
+                    raise ValueError(
+                        f"rollout {r.rollout_id}: z0 must be [image mean, text mean] of equal "
+                        f"halves (even length), got {r.z0.shape[0]}"
+                    )
+                z0 = np.empty((len(seq), r.z0.shape[0]))
+                d_h = r.representations.shape[1]
+            _check_rollout(r, z0.shape[1], d_h)
+            z0[i] = r.z0
+            ids.append(r.rollout_id)
+            tasks.append(r.task_id)
+            cats.append(r.category)
+            levels.append(r.level)
+            success.append(r.success)
+            lengths.append(r.T)
+            acts = action_feature_prefixes(r.commands)
+            actions.append(acts)
+            rows = None
+            if use_rep and r.is_ood and r.T > k_min:
+                if not np.isfinite(r.representations).all():
+                    raise ValueError(f"rollout {r.rollout_id}: representations must be finite")
+                steps = pca_prefixes(r.T, k_min, n_pca_prefixes)
+                rows = np.zeros((len(steps), HEAD_DIM + d_h))
+                rows[:, N_TYPES:HEAD_DIM] = acts[steps - 1]
+                H = np.asarray(r.representations[k_min - 1 : steps.max()], dtype=np.float64)
+                rows[:, HEAD_DIM:] = aggregation.prefixes(H)[steps - k_min]
+            subset.append(rows)
+        if len(set(ids)) != len(ids):
+            dup = next(x for x in ids if ids.count(x) > 1)
+            raise ValueError(f"rollout_id must be unique; {dup!r} appears more than once")
+        return cls(
+            rollouts=seq,
+            ids=ids,
+            tasks=np.array(tasks, dtype=np.int64),
+            categories=np.array(cats, dtype=object),
+            levels=levels,
+            success=np.array(success, dtype=bool),
+            lengths=np.array(lengths, dtype=np.int64),
+            z0=z0,
+            actions=actions,
+            subset=subset,
+            d_h=int(d_h),
+        )
+
+
+def _check_rollout(r: Rollout, z0_dim: int, d_h: int) -> None:
+    if r.z0.shape != (z0_dim,):
+        raise ValueError(
+            f"rollout {r.rollout_id}: z0 must have shape ({z0_dim},) like the first rollout, "
+            f"got {r.z0.shape}"
+        )
+    if r.representations.shape[1] != d_h:
+        raise ValueError(
+            f"rollout {r.rollout_id}: representations must be (T, {d_h}) like the first "
+            f"rollout, got {r.representations.shape}"
+        )
+    if not np.isfinite(r.z0).all():
+        raise ValueError(f"rollout {r.rollout_id}: z0 must be finite")
+    if not np.isfinite(r.commands).all():
+        raise ValueError(f"rollout {r.rollout_id}: commands must be finite")
+    if r.T == 0:
+        raise ValueError(f"rollout {r.rollout_id}: no executed actions (T = 0)")

@@ -1,0 +1,382 @@
+"""The failure-risk predictor (the paper's Module 2): feature layout, fitting, folded form.
+
+Raw input at prefix ``k`` (the layout of ``risk.onnx``'s ``features`` input, also when a
+model leaves a group out): ``[one-hot predicted type (7), action features (14), aggregated
+representation (d_h)]``. The fitted scikit-learn pipeline is
+
+``ColumnTransformer(type passthrough, kept action columns passthrough,
+representation -> StandardScaler -> PCA(n_components))`` -> ``StandardScaler`` (weighted)
+-> ``LogisticRegression`` (L2, L-BFGS, ``C = 1``, 3,000 iterations),
+
+i.e. the paper's ``x_k = [e(c), s_k, r_k]`` (53 dimensions with every group) followed by
+``S_x`` and the shared classifier. The representation transform is fitted on up to
+``pca_prefixes`` (8) evenly spaced eligible prefixes per training rollout; ``S_x`` and the
+classifier on every prefix ``k = k_min .. T-1``, each weighted ``1 / (T - k_min)``.
+
+Because ``S_h`` and the PCA are affine, ``r_k = A h̄_k - c`` with ``A = components / sigma_h``
+(``n_components x d_h``); training and the streaming session use that to avoid ever forming a
+``d_h``-dimensional mean per prefix. :class:`RiskParameters` holds the fitted numbers in
+that folded form (plain arrays, saved as ``risk_stream.npz`` in a bundle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.compose import ColumnTransformer
+from sklearn.decomposition import PCA
+from sklearn.linear_model import LogisticRegression
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+
+from vlascope_gym.scoring.aggregation import Aggregation
+from vlascope_gym.scoring.features import (
+    ACTION_FEATURE_GROUPS,
+    ACTION_FEATURE_NAMES,
+    N_ACTION_FEATURES,
+    action_features,
+)
+from vlascope_gym.taxonomy import SHIFT_TYPES
+
+RISK_FEATURE_GROUPS: tuple[str, ...] = ("type", "actions", "representation")
+N_TYPES = len(SHIFT_TYPES)
+HEAD_DIM = N_TYPES + N_ACTION_FEATURES
+"""Width of the raw input before the representation: one-hot type (7) + action features."""
+
+
+def check_feature_groups(features) -> tuple[str, ...]:
+    """Validate the ``features`` parameter: a non-empty subset of :data:`RISK_FEATURE_GROUPS`."""
+    features = tuple(features)
+    bad = [f for f in features if f not in RISK_FEATURE_GROUPS]
+    if not features or bad or len(set(features)) != len(features):
+        raise ValueError(
+            f"features must be a non-empty subset of {RISK_FEATURE_GROUPS}, got {features!r}"
+        )
+    return tuple(f for f in RISK_FEATURE_GROUPS if f in features)
+
+
+def check_action_groups(groups) -> tuple[str, ...]:
+    """Validate ``action_groups``: a non-empty subset of :data:`ACTION_FEATURE_GROUPS`."""
+    groups = tuple(groups)
+    bad = [g for g in groups if g not in ACTION_FEATURE_GROUPS]
+    if not groups or bad or len(set(groups)) != len(groups):
+        raise ValueError(
+            f"action_groups must be a non-empty subset of {tuple(ACTION_FEATURE_GROUPS)}, "
+            f"got {groups!r}"
+        )
+    return groups
+
+
+@dataclass(frozen=True)
+class RiskLayout:
+    """Which raw columns a risk model reads, and the names of its model-space features."""
+
+    use_type: bool
+    action_columns: tuple[int, ...]
+    use_representation: bool
+    d_h: int
+    n_components: int
+
+    @classmethod
+    def from_params(cls, features, action_groups, d_h: int, n_components: int) -> RiskLayout:
+        features = check_feature_groups(features)
+        if "actions" in features:
+            groups = check_action_groups(action_groups)
+            cols = tuple(sorted({c for g in groups for c in ACTION_FEATURE_GROUPS[g]}))
+        else:
+            cols = ()
+        return cls("type" in features, cols, "representation" in features, d_h, n_components)
+
+    @property
+    def input_dim(self) -> int:
+        return HEAD_DIM + self.d_h
+
+    @property
+    def names(self) -> list[str]:
+        """Model-space feature names, in the order ``S_x`` and the classifier see them."""
+        names = [f"type_{t}" for t in SHIFT_TYPES] if self.use_type else []
+        names += [ACTION_FEATURE_NAMES[c] for c in self.action_columns]
+        if self.use_representation:
+            names += [f"pc{j + 1:02d}" for j in range(self.n_components)]
+        return names
+
+    def input_names(self) -> dict[str, list[str] | str]:
+        """The raw input layout (what ``risk.onnx`` reads), group by group."""
+        return {
+            "type": [f"type_{t}" for t in SHIFT_TYPES],
+            "actions": list(ACTION_FEATURE_NAMES),
+            "representation": f"aggregated representation, {self.d_h} values",
+        }
+
+    def column_transformer(self, random_state) -> ColumnTransformer:
+        """The unfitted first stage of the pipeline."""
+        parts = []
+        if self.use_type:
+            parts.append(("type", "passthrough", list(range(N_TYPES))))
+        if self.action_columns:
+            parts.append(("actions", "passthrough", [N_TYPES + c for c in self.action_columns]))
+        if self.use_representation:
+            rep = Pipeline(
+                [
+                    ("scale", StandardScaler()),
+                    ("pca", PCA(n_components=self.n_components, random_state=random_state)),
+                ]
+            )
+            parts.append(("representation", rep, slice(HEAD_DIM, HEAD_DIM + self.d_h)))
+        return ColumnTransformer(parts, remainder="drop")
+
+    def model_features(
+        self, type_index: int | None, actions: np.ndarray, reps: np.ndarray | None
+    ) -> np.ndarray:
+        """Model-space rows ``x_k`` from per-prefix action features and projected reps."""
+        blocks = []
+        if self.use_type:
+            onehot = np.zeros((len(actions), N_TYPES))
+            onehot[:, type_index] = 1.0
+            blocks.append(onehot)
+        if self.action_columns:
+            blocks.append(actions[:, list(self.action_columns)])
+        if self.use_representation:
+            blocks.append(reps)
+        return np.hstack(blocks)
+
+
+def pca_prefixes(T: int, k_min: int, n: int) -> np.ndarray:
+    """Up to ``n`` evenly spaced eligible prefixes ``k in [k_min, T-1]``.
+
+    The paper says "up to eight evenly spaced eligible prefixes"; we take
+    ``unique(round(linspace(k_min, T - 1, min(n, T - k_min))))``, which is every eligible
+    prefix when there are at most ``n`` and always includes both ends.
+    """
+    count = min(n, T - k_min)
+    if count <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.round(np.linspace(k_min, T - 1, count)).astype(np.int64))
+
+
+def fit_risk_classifier(
+    X: np.ndarray, y: np.ndarray, weights: np.ndarray, *, C: float, tol: float, max_iter: int
+) -> tuple[StandardScaler, LogisticRegression]:
+    """``S_x`` and the logistic regression, both fitted with the prefix weights."""
+    scale = StandardScaler().fit(X, sample_weight=weights)
+    clf = LogisticRegression(C=C, solver="lbfgs", tol=tol, max_iter=max_iter)
+    clf.fit(scale.transform(X), y, sample_weight=weights)
+    return scale, clf
+
+
+@dataclass(frozen=True)
+class RepresentationProjection:
+    """The fitted ``r = P_32(S_h(h̄))`` written as one affine map ``r = A h̄ - c``."""
+
+    mean: np.ndarray
+    scale: np.ndarray
+    pca_mean: np.ndarray
+    components: np.ndarray
+
+    def __post_init__(self) -> None:
+        matrix = np.ascontiguousarray(self.components / self.scale)
+        center = self.components @ (self.mean / self.scale + self.pca_mean)
+        object.__setattr__(self, "matrix", matrix)
+        object.__setattr__(self, "center", center)
+
+    @classmethod
+    def from_pipeline(cls, pipe: Pipeline) -> RepresentationProjection:
+        """From a fitted ``Pipeline([("scale", StandardScaler), ("pca", PCA)])``."""
+        s_h, pca = pipe.named_steps["scale"], pipe.named_steps["pca"]
+        return cls(s_h.mean_, s_h.scale_, pca.mean_, pca.components_)
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """``(n, d_h)`` aggregated representations to ``(n, n_components)``."""
+        return np.asarray(X, dtype=np.float64) @ self.matrix.T - self.center
+
+
+@dataclass(frozen=True)
+class RiskFeatures:
+    """How the model-space features ``x_k`` of a rollout are computed.
+
+    Attributes:
+        k_min: first scored step; the representation aggregate starts there.
+        layout: the groups and columns in use.
+        aggregation: how the representations from ``k_min`` through ``k`` are combined.
+        projection: the fitted representation transform (None when unused or unfitted).
+    """
+
+    k_min: int
+    layout: RiskLayout
+    aggregation: Aggregation
+    projection: RepresentationProjection | None = None
+
+    def prefix_features(self, type_index: int | None, actions: np.ndarray, H) -> np.ndarray:
+        """``x_k`` of one rollout at every step ``k = k_min .. T`` (row ``k - k_min``).
+
+        Args:
+            type_index: index of the (predicted) type in :data:`SHIFT_TYPES`.
+            actions: ``(T, 14)`` from ``action_feature_prefixes(commands)``.
+            H: ``(T, d_h)`` representations; only read when the model uses them. Projected
+                step by step before aggregating (the aggregations are linear).
+        """
+        T = len(actions)
+        reps = None
+        if self.layout.use_representation:
+            P = np.asarray(H[self.k_min - 1 : T], dtype=np.float64) @ self.projection.matrix.T
+            reps = self.aggregation.prefixes(P) - self.projection.center
+        return self.layout.model_features(type_index, actions[self.k_min - 1 : T], reps)
+
+    def raw_row(self, type_index: int | None, commands, representations) -> np.ndarray:
+        """The raw input row at ``k = len(commands)``, recomputed from scratch.
+
+        This is what the paper's scorer does at every call: action features over actions
+        ``1..k`` and the aggregate of the representations from ``k_min`` through ``k``.
+        Returns ``(7 + 14 + d_h,)``: ``[one-hot type, action features, aggregate]``.
+        """
+        k = len(commands)
+        if k < self.k_min:
+            raise ValueError(f"no risk before step k_min = {self.k_min}, got k = {k}")
+        row = np.zeros(self.layout.input_dim)
+        if type_index is not None:
+            row[type_index] = 1.0
+        row[N_TYPES:HEAD_DIM] = action_features(commands)
+        if self.layout.use_representation:
+            row[HEAD_DIM:] = self.aggregation.of(np.asarray(representations)[self.k_min - 1 : k])
+        return row
+
+
+@dataclass(frozen=True)
+class RiskParameters:
+    """A fitted risk model: the feature definition plus ``S_x`` and the classifier.
+
+    :meth:`folded` regroups Eq. (risk_score) for the streaming session:
+    ``logit_k = type_offsets[c] + action_weights . s_k + u . agg_k - rep_offset`` with
+    ``u = A^T rep_weights``; ``beta = w / sigma`` are the factors of Eq. (logit_difference).
+    """
+
+    features: RiskFeatures
+    x_mean: np.ndarray
+    x_scale: np.ndarray
+    coef: np.ndarray
+    intercept: float
+
+    def __post_init__(self) -> None:
+        lay, proj = self.features.layout, self.features.projection
+        beta = self.coef / self.x_scale
+        base = self.intercept - float(beta @ self.x_mean)
+        type_offsets = np.full(N_TYPES, base)
+        pos = 0
+        if lay.use_type:
+            type_offsets += beta[:N_TYPES]
+            pos = N_TYPES
+        action_weights = np.zeros(N_ACTION_FEATURES)
+        n_act = len(lay.action_columns)
+        action_weights[list(lay.action_columns)] = beta[pos : pos + n_act]
+        rep_weights = beta[pos + n_act :]
+        if lay.use_representation:
+            u = np.ascontiguousarray(proj.matrix.T @ rep_weights)
+            rep_offset = float(rep_weights @ proj.center)
+        else:
+            u, rep_offset = np.zeros(lay.d_h), 0.0
+        for name, value in [
+            ("beta", beta),
+            ("type_offsets", type_offsets),
+            ("action_weights", action_weights),
+            ("rep_weights", rep_weights),
+            ("u", u),
+            ("rep_offset", rep_offset),
+        ]:
+            object.__setattr__(self, name, value)
+
+    @property
+    def k_min(self) -> int:
+        return self.features.k_min
+
+    @property
+    def d_h(self) -> int:
+        return self.features.layout.d_h
+
+    @property
+    def layout(self) -> RiskLayout:
+        return self.features.layout
+
+    @classmethod
+    def from_pipeline(
+        cls, pipeline: Pipeline, *, k_min: int, aggregation: Aggregation
+    ) -> RiskParameters:
+        """Read the numbers out of a fitted risk pipeline (see the module docstring)."""
+        ct, scale, clf = (pipeline.named_steps[s] for s in ("features", "scale", "classifier"))
+        fitted = {name: (t, cols) for name, t, cols in ct.transformers_}
+        action_cols = ()
+        if "actions" in fitted:
+            action_cols = tuple(c - N_TYPES for c in fitted["actions"][1])
+        projection, n_comp = None, 0
+        if "representation" in fitted:
+            projection = RepresentationProjection.from_pipeline(fitted["representation"][0])
+            n_comp = len(projection.components)
+        d_h = ct.n_features_in_ - HEAD_DIM
+        layout = RiskLayout("type" in fitted, action_cols, projection is not None, d_h, n_comp)
+        return cls(
+            RiskFeatures(k_min, layout, aggregation, projection),
+            x_mean=scale.mean_,
+            x_scale=scale.scale_,
+            coef=clf.coef_[0],
+            intercept=float(clf.intercept_[0]),
+        )
+
+    def logits(self, X: np.ndarray) -> np.ndarray:
+        """Logits of model-space rows (``S_x`` then the linear classifier)."""
+        return (X - self.x_mean) / self.x_scale @ self.coef + self.intercept
+
+    def config(self) -> dict:
+        """The non-array settings (stored in the manifest)."""
+        lay = self.layout
+        return {
+            "k_min": self.k_min,
+            "d_h": lay.d_h,
+            "aggregation": self.features.aggregation.to_dict(),
+            "use_type": lay.use_type,
+            "action_columns": list(lay.action_columns),
+            "use_representation": lay.use_representation,
+            "n_components": lay.n_components,
+            "model_features": lay.names,
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The fitted arrays, unfolded (what ``risk_stream.npz`` stores)."""
+        out = {
+            "x_mean": self.x_mean,
+            "x_scale": self.x_scale,
+            "coef": self.coef,
+            "intercept": np.array([self.intercept]),
+        }
+        proj = self.features.projection
+        if proj is not None:
+            out.update(
+                rep_mean=proj.mean,
+                rep_scale=proj.scale,
+                pca_mean=proj.pca_mean,
+                pca_components=proj.components,
+            )
+        return out
+
+    @classmethod
+    def from_arrays(cls, config: dict, arrays) -> RiskParameters:
+        """Inverse of :meth:`config` and :meth:`arrays`."""
+
+        def get(name):
+            return np.asarray(arrays[name], dtype=np.float64)
+
+        projection = None
+        if config["use_representation"]:
+            projection = RepresentationProjection(
+                get("rep_mean"), get("rep_scale"), get("pca_mean"), get("pca_components")
+            )
+        layout = RiskLayout(
+            bool(config["use_type"]),
+            tuple(int(c) for c in config["action_columns"]),
+            bool(config["use_representation"]),
+            int(config["d_h"]),
+            int(config["n_components"]),
+        )
+        features = RiskFeatures(
+            int(config["k_min"]), layout, Aggregation(**config["aggregation"]), projection
+        )
+        return cls(features, get("x_mean"), get("x_scale"), get("coef"), float(get("intercept")[0]))

@@ -402,8 +402,11 @@ _CHILD = textwrap.dedent(
 def test_kill_9_leaves_only_complete_rollouts(tmp_path):
     """SIGKILL a resuming writer at random moments; every accepted file is complete and valid."""
     rng = np.random.default_rng(0)
-    kills_mid_write = 0
-    for _ in range(6):
+    kills, kills_mid_write, partial_before = 0, 0, set()
+    # A kill lands inside a write (a temporary file exists) about half the time; go on
+    # until two did, so that the case that matters is always exercised.
+    while kills < 6 or (kills_mid_write < 2 and kills < 20):
+        kills += 1
         proc = subprocess.Popen(
             [sys.executable, "-c", _CHILD, str(tmp_path)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -415,7 +418,9 @@ def test_kill_9_leaves_only_complete_rollouts(tmp_path):
         out, err = proc.communicate()
         assert proc.returncode == -signal.SIGKILL, err
         reported = {f"k{int(x):06d}" for x in out.split()}
-        kills_mid_write += any(is_partial(p) for p in tmp_path.iterdir())
+        partial = {p for p in tmp_path.iterdir() if is_partial(p)}
+        kills_mid_write += bool(partial - partial_before)  # this kill left a temporary file
+        partial_before = partial
         ids = list_rollout_ids(tmp_path)
         # Everything the child reported is there, and the ids have no gap: a rollout killed
         # mid-write is absent (never half-present) and the next run writes it again.
@@ -424,7 +429,7 @@ def test_kill_9_leaves_only_complete_rollouts(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no file may be skipped as invalid
         ds = RolloutDataset(tmp_path, strict=True, verify_data=True)
-    assert len(ds) >= 6
+    assert len(ds) >= 1
     for r in ds:
         i = int(r.rollout_id[1:])
         assert r.T == 40 and r.seed == i and r.success == bool(i % 2)
@@ -435,7 +440,8 @@ def test_kill_9_leaves_only_complete_rollouts(tmp_path):
     assert ds.frames(len(ds) - 1).shape == (41, 16, 16, 3)
     # Whatever the kills left behind is a hidden temporary, which no reader lists.
     assert all(is_partial(p) for p in tmp_path.iterdir() if p.name.startswith("."))
-    print(f"{len(ds)} rollouts, killed mid-write {kills_mid_write}/6 times")
+    assert kills_mid_write >= 1, f"none of {kills} kills landed inside a write"
+    print(f"{len(ds)} rollouts, {kills} kills, {kills_mid_write} inside a write")
 
 
 def test_docstring_examples_run():

@@ -253,7 +253,7 @@ class ActProbeSession:
         with torch.inference_mode():
             self._state = model.net_.initial_state(embedding)
         self._prev: np.ndarray | None = None
-        self.k = 0
+        self.step = 0
 
     def update(self, command=None, representation=None, action=None) -> float:
         m = self._model
@@ -265,8 +265,8 @@ class ActProbeSession:
         rms = np.sqrt(np.mean(a**2))
         cons = 0.0 if self._prev is None else np.mean((a - self._prev) ** 2)
         z = (np.array([rms, cons]) - m.feature_mean_) / m.feature_scale_
-        x = torch.tensor([[[z[0], z[1], self.k / 100.0]]], dtype=torch.float32)
+        x = torch.tensor([[[z[0], z[1], self.step / 100.0]]], dtype=torch.float32)
         with torch.inference_mode():
             logits, state = m.net_(x, self._state)
-        self._state, self._prev, self.k = state, a, self.k + 1
+        self._state, self._prev, self.step = state, a, self.step + 1
         return float(torch.sigmoid(logits).item())

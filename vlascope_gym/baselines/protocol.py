@@ -23,17 +23,25 @@ Choices where the paper is silent (documented here and tested):
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from sklearn.metrics import roc_auc_score
 from tqdm.auto import tqdm
 
 from vlascope_gym.baselines.latency import MODES, latency_samples, pick_cases, summarise
 from vlascope_gym.baselines.registry import BaselineSpec, get_baseline
+from vlascope_gym.scoring.characterizer import (
+    make_type_classifier,
+    type_indices,
+    type_probabilities,
+)
+from vlascope_gym.scoring.metrics import roc_auc
 from vlascope_gym.scoring.rollout import Rollout
+from vlascope_gym.taxonomy import SHIFT_TYPES
 
 DEFAULT_STEPS: tuple[int, ...] = (10, 30, 60, 90, 120, 160, 200, 219)
 """The fixed checkpoints of the paper's Table risk_fixed_steps."""
@@ -58,9 +66,9 @@ def roc_auc_at_step(
     """ROC-AUC at ``step`` on the active rollouts; None where it is undefined (one class,
     or a baseline that does not score that early)."""
     y, s = scores_at_step(predictions, rollouts, step)
-    if len(np.unique(y)) < 2 or not np.isfinite(s).all():
+    if not np.isfinite(s).all():
         return None
-    return float(roc_auc_score(y, s))
+    return roc_auc(y, s)
 
 
 @dataclass
@@ -159,6 +167,20 @@ def select_and_refit(
         final_params["train_epochs"] = refit_epochs
     model = _fit(spec, spec.build(final_params, seed=seed, epochs=epochs), train, types)
     return model, Selection(held_out_task, val_task, candidates, chosen, refit_epochs, note)
+
+
+def characterizer_types(train: Sequence[Rollout], test: Sequence[Rollout]) -> list[str]:
+    """The method's type classifier (standardised ``z0``, L-BFGS, class-balanced), fitted on
+    the OOD rollouts of ``train``; the predicted type of each ``test`` rollout."""
+    ood = [r for r in train if r.is_ood]
+    if len({r.category for r in ood}) < 2:
+        raise ValueError("the type classifier needs OOD training rollouts of two or more types")
+    d_model = ood[0].z0.shape[0] // 2
+    clf = make_type_classifier(d_model).fit(
+        np.stack([r.z0 for r in ood]), type_indices([r.category for r in ood])
+    )
+    probs = type_probabilities(clf, np.stack([r.z0 for r in test]))
+    return [SHIFT_TYPES[i] for i in probs.argmax(axis=1)]
 
 
 def loto_types(rollouts: Sequence[Rollout], type_predictor: TypePredictor) -> dict[str, str]:
@@ -301,13 +323,17 @@ def evaluate_baselines(
         seeds: neural baselines run once per seed; deterministic ones once.
         epochs: training budget of the neural baselines (an int for all, or per name);
             None keeps each one's full default (ActProbe 400, SAFE 1000).
-        type_predictor: how the type-context baseline gets predicted types.
+        type_predictor: how the type-context baseline gets predicted types; the default
+            is the method's type classifier (:func:`characterizer_types`). Held-out types
+            come from a predictor fitted on the other tasks, training-side types from a
+            further leave-one-task-out over the training tasks (as for the method).
         latency: measure streaming and recompute latency with the first seed's refitted
             models, on ``latency_cases_per_fold`` held-out rollouts per fold chosen by a
             fixed id hash.
     """
     specs = [get_baseline(b) if isinstance(b, str) else b for b in baselines]
     pool = [r for r in rollouts if r.is_ood] if ood_only else list(rollouts)
+    specs = [_action_source_for(spec, pool) for spec in specs]
     tasks = sorted({r.task_id for r in pool})
     if len(tasks) < 3:
         raise ValueError(
@@ -319,8 +345,7 @@ def evaluate_baselines(
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds is empty; pass at least one seed, e.g. seeds=(0,)")
-    if any(s.context == "type" for s in specs) and type_predictor is None:
-        raise ValueError("a type-context baseline needs type_predictor=")
+    type_predictor = type_predictor or characterizer_types
 
     held_out_types: dict[str, str] = {}
     train_types: dict[int, dict[str, str]] = {}
@@ -368,10 +393,26 @@ def evaluate_baselines(
         "epochs": dict(epochs) if isinstance(epochs, Mapping) else epochs,
         "selection_step": selection_step,
         "ood_only": ood_only,
+        "fixed": {spec.name: dict(spec.fixed or {}) for spec in specs},
         "n_rollouts": len(pool),
         "tasks": tasks,
     }
     return BaselineReport(results, tuple(steps), settings)
+
+
+def _action_source_for(spec: BaselineSpec, pool: Sequence[Rollout]) -> BaselineSpec:
+    """A spec reading env actions falls back to decoded commands when none were recorded."""
+    if "action_source" not in spec.estimator_class._get_param_names():
+        return spec
+    missing = sum(r.actions is None for r in pool)
+    if not missing:
+        return spec
+    warnings.warn(
+        f"{spec.label}: {missing} of {len(pool)} rollouts have no recorded env actions "
+        "(Rollout.actions); it reads the decoded commands instead (action_source='commands')",
+        stacklevel=3,
+    )
+    return dataclasses.replace(spec, fixed={**(spec.fixed or {}), "action_source": "commands"})
 
 
 def _fold_latency(models, steps, types) -> dict[str, dict[int, dict]]:

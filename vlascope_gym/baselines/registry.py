@@ -83,12 +83,38 @@ BASELINES: dict[str, BaselineSpec] = {
             SAFE_GRID,
             neural=True,
         ),
+        BaselineSpec(
+            "logistic-actions",
+            "Logistic: actions",
+            "vlascope_gym.baselines.logistic:ContextLogistic",
+            C_GRID,
+            fixed={"context": None},
+        ),
+        BaselineSpec(
+            "logistic-instruction",
+            "Logistic: actions + instruction",
+            "vlascope_gym.baselines.logistic:ContextLogistic",
+            C_GRID,
+            fixed={"context": "instruction"},
+            context="instruction",
+        ),
+        BaselineSpec(
+            "logistic-type",
+            "Logistic: actions + predicted type",
+            "vlascope_gym.baselines.logistic:ContextLogistic",
+            C_GRID,
+            fixed={"context": "type"},
+            context="type",
+        ),
     )
 }
 """Every baseline the harness knows, by command-line name."""
 
 NEURAL_BASELINES: tuple[str, ...] = ("actprobe", "safe-mlp", "safe-lstm")
 """The paper's Table risk_baselines rows."""
+
+CONTEXT_BASELINES: tuple[str, ...] = ("logistic-actions", "logistic-instruction", "logistic-type")
+"""The paper's selected-C context comparison."""
 
 
 def get_baseline(name: str) -> BaselineSpec:

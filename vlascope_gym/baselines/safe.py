@@ -187,7 +187,7 @@ class SafeMLPSession:
         self._model = model
         self._sum = 0.0
         self._max = -np.inf
-        self.k = 0
+        self.step = 0
 
     def update(self, command=None, representation=None, action=None) -> float:
         h = self._model._representation(representation)
@@ -196,7 +196,7 @@ class SafeMLPSession:
         # Summed in float64 here, in float32 by torch.cumsum offline: equal to ~1e-6.
         self._sum += p
         self._max = max(self._max, self._sum)
-        self.k += 1
+        self.step += 1
         return self._max
 
 
@@ -246,7 +246,7 @@ class SafeLSTMSession:
         self._model = model
         self._state = None
         self._max = -np.inf
-        self.k = 0
+        self.step = 0
 
     def update(self, command=None, representation=None, action=None) -> float:
         h = self._model._representation(representation)
@@ -254,5 +254,5 @@ class SafeLSTMSession:
             logits, state = self._model.net_(h[None, None], self._state)
         self._state = state
         self._max = max(self._max, float(torch.sigmoid(logits).item()))
-        self.k += 1
+        self.step += 1
         return self._max

@@ -22,11 +22,11 @@ class BaselineSession(Protocol):
     the ``(d_h,)`` representation and, for baselines computed on env actions (ActProbe),
     the ``(7,)`` env action of the step just executed; it returns the baseline's risk
     score after ``k`` actions (NaN while the baseline does not score yet). A rejected
-    update raises ValueError and leaves the session unchanged. ``k`` is the number of
-    accepted updates.
+    update raises ValueError and leaves the session unchanged. ``step`` is the number of
+    accepted updates (as the method's ``RiskSession.step``).
     """
 
-    k: int
+    step: int
 
     def update(
         self,

@@ -14,6 +14,7 @@ import sys
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("vlascope_gym.demo", "run monitored episodes on the built-in scene (the main job)"),
+    "gallery": ("vlascope_gym.perturb.gallery", "draw every shift type at every level (PNG)"),
 }
 
 

@@ -1,0 +1,117 @@
+"""The light shift: intensity, colour, direction, position, ambient and shadows of the lights."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from vlascope_gym.perturb.base import SceneShiftWrapper, ShiftHook
+from vlascope_gym.perturb.levels import LIGHT_LEVELS
+
+_FIELDS = ("light_pos", "light_dir", "light_diffuse", "light_specular", "light_ambient")
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def turn(direction: np.ndarray, degrees: float, rng: np.random.Generator) -> np.ndarray:
+    """``direction`` turned by exactly ``degrees`` about a random axis perpendicular to it."""
+    d = _unit(np.asarray(direction, dtype=float))
+    axis = rng.standard_normal(3)
+    axis = _unit(axis - axis.dot(d) * d)
+    t = np.radians(degrees)
+    # Rodrigues' formula with axis perpendicular to d.
+    return _unit(d * np.cos(t) + np.cross(axis, d) * np.sin(t))
+
+
+class _LightHook(ShiftHook):
+    def __init__(self, level: int):
+        super().__init__()
+        self.level = level
+
+    def check(self, env: Any) -> None:
+        if env.sim.model.nlight == 0:
+            raise TypeError("LightShift needs a scene with at least one light; this one has none")
+
+    def record(self, sim) -> dict[str, np.ndarray]:
+        m = sim.model
+        defaults = {f: getattr(m, f).copy() for f in _FIELDS}
+        defaults["light_castshadow"] = m.light_castshadow.copy()
+        return defaults
+
+    def restore(self, env: Any) -> None:
+        sim = env.sim
+        for field, value in self.model_defaults(sim).items():
+            getattr(sim.model, field)[:] = value
+        sim.forward()
+
+    def before_observation(self, env: Any) -> None:
+        self.restore(env)
+        if self.params is not None:
+            self._apply(env.sim.model, self.model_defaults(env.sim))
+            env.sim.forward()
+
+    def _apply(self, m, d) -> None:
+        p, spec, rng = self.params, LIGHT_LEVELS[self.level], self.rng
+        colour = p["intensity_factor"] * np.asarray(p["tint_rgb"])
+        m.light_diffuse[:] = np.maximum(d["light_diffuse"] * colour, 0.0)
+        m.light_specular[:] = np.maximum(d["light_specular"] * colour, 0.0)
+        m.light_ambient[:] = d["light_ambient"] + spec.ambient * np.asarray(p["tint_rgb"])
+        m.light_castshadow[:] = int(p["shadows"])
+        lights = []
+        for i in range(m.nlight):
+            m.light_dir[i] = turn(d["light_dir"][i], spec.direction_deg, rng)
+            m.light_pos[i] = d["light_pos"][i] + spec.position_m * _unit(rng.standard_normal(3))
+            lights.append(
+                {
+                    "pos": [round(float(v), 5) for v in m.light_pos[i]],
+                    "dir": [round(float(v), 5) for v in m.light_dir[i]],
+                    "diffuse": [round(float(v), 5) for v in m.light_diffuse[i]],
+                    "specular": [round(float(v), 5) for v in m.light_specular[i]],
+                    "ambient": [round(float(v), 5) for v in m.light_ambient[i]],
+                }
+            )
+        p["lights"] = lights
+
+
+class LightShift(SceneShiftWrapper):
+    """Changes every scene light at each reset (LIBERO-Plus's light shift).
+
+    Diffuse and specular intensity are multiplied or divided by the level's factor and
+    tinted; every light's direction turns by the level's angle about a random axis and
+    its position moves by the level's distance; ambient light is added; shadows switch on
+    with the level's probability (see :data:`vlascope_gym.perturb.levels.LIGHT_LEVELS`).
+    Values are absolute, from the model's recorded defaults, at every reset.
+
+    Args:
+        env: a scene env (``unwrapped`` has ``sim`` and ``add_scene_hook``).
+        level: 1 (intensity x1.15 or /1.3, 10 deg) to 5 (x1.8 or /3.5, 60 deg).
+
+    Example:
+        >>> import gymnasium as gym, vlascope_gym
+        >>> from vlascope_gym.perturb import LightShift
+        >>> env = LightShift(gym.make("vlascope/LiberoSpatial-v0", camera_size=64), level=3)
+        >>> obs, info = env.reset(seed=0)
+        >>> len(info["shift"]["params"]["lights"])
+        2
+    """
+
+    shift_type = "light"
+
+    def __init__(self, env: gym.Env, level: int):
+        super().__init__(env, level, _LightHook(level))
+
+    def draw(self, rng: np.random.Generator) -> dict[str, Any]:
+        spec = LIGHT_LEVELS[self.level]
+        brighter = bool(rng.random() < 0.5)
+        factor = spec.brighten if brighter else 1.0 / spec.dim
+        tint = 1.0 + spec.tint * rng.uniform(-1.0, 1.0, 3)
+        tint /= tint.mean()  # a change of colour only: the intensity is the factor's
+        return {
+            "intensity_factor": round(float(factor), 5),
+            "tint_rgb": [round(float(v), 5) for v in tint],
+            "shadows": bool(rng.random() < spec.shadow_probability),
+        }

@@ -1,0 +1,96 @@
+"""The noise shift: corrupts the agent-view image at reset and at every step."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from vlascope_gym.perturb.base import ShiftWrapper, check_subset
+from vlascope_gym.perturb.corruptions import corrupt
+from vlascope_gym.perturb.levels import NOISE_FAMILIES, NOISE_LEVELS, NOISE_REFERENCE_WIDTH
+
+
+def image_box(env: gym.Env, key: str, who: str) -> gym.spaces.Box:
+    """The ``(H, W, 3)`` uint8 image space under ``key``, or a TypeError saying what is missing."""
+    space = env.observation_space
+    if not isinstance(space, gym.spaces.Dict) or key not in space.spaces:
+        keys = list(space.spaces) if isinstance(space, gym.spaces.Dict) else type(space).__name__
+        raise TypeError(
+            f"{who} corrupts the image under {key!r} of a Dict observation, but the env's "
+            f"observation space has {keys}; pass image_key= naming its (H, W, 3) uint8 image"
+        )
+    box = space.spaces[key]
+    if not (isinstance(box, gym.spaces.Box) and box.dtype == np.uint8 and len(box.shape) == 3):
+        raise TypeError(f"{who}: {key!r} must be an (H, W, 3) uint8 Box, got {box}")
+    return box
+
+
+class NoiseShift(ShiftWrapper):
+    """Corrupts ``obs["agentview_image"]`` (never the wrist image) with one of five families.
+
+    The family (motion blur, Gaussian blur, zoom blur, fog, glass blur) is drawn per
+    episode; its severity follows the level (:data:`vlascope_gym.perturb.levels.NOISE_LEVELS`,
+    pixel values at 256 px, scaled to the image's width). The random parts (motion
+    direction, fog pattern, glass displacements) are drawn afresh for every frame from a
+    generator seeded at reset, so the same seed gives the same frames.
+
+    Args:
+        env: an env with a Dict observation holding an ``(H, W, 3)`` uint8 image.
+        level: 1 (e.g. Gaussian sigma 1 px) to 5 (sigma 10 px).
+        families: the families to draw from (default: all five).
+        image_key: the observation key to corrupt.
+
+    Example:
+        >>> import gymnasium as gym, vlascope_gym
+        >>> from vlascope_gym.perturb import NoiseShift
+        >>> env = NoiseShift(gym.make("vlascope/LiberoSpatial-v0", camera_size=64), level=2,
+        ...                  families=("fog",))
+        >>> obs, info = env.reset(seed=0)
+        >>> info["shift"]["params"]["family"]
+        'fog'
+    """
+
+    shift_type = "noise"
+
+    def __init__(
+        self,
+        env: gym.Env,
+        level: int,
+        *,
+        families: tuple[str, ...] = NOISE_FAMILIES,
+        image_key: str = "agentview_image",
+    ):
+        families = check_subset("families", families, NOISE_FAMILIES)
+        super().__init__(env, level)
+        image_box(env, image_key, type(self).__name__)
+        self.families, self.image_key = families, image_key
+        self._family: str | None = None
+        self._frame_rng: np.random.Generator | None = None
+
+    def draw(self, rng: np.random.Generator) -> dict[str, Any]:
+        self._family = str(self.families[int(rng.integers(len(self.families)))])
+        # Frames draw from their own stream, so the next episode's parameters do not
+        # depend on how many steps this one ran.
+        self._frame_rng = np.random.default_rng(rng.integers(2**63))
+        severity = {
+            "motion_blur": ("motion_radius", "motion_sigma"),
+            "gaussian_blur": ("gaussian_sigma",),
+            "zoom_blur": ("zoom_max",),
+            "fog": ("fog_strength",),
+            "glass_blur": ("glass_sigma", "glass_shift", "glass_iterations"),
+        }[self._family]
+        spec = NOISE_LEVELS[self.level]
+        return {
+            "family": self._family,
+            "reference_width_px": NOISE_REFERENCE_WIDTH,
+            **{name: getattr(spec, name) for name in severity},
+        }
+
+    def observe(self, obs: dict[str, Any]) -> dict[str, Any]:
+        obs = dict(obs)
+        obs[self.image_key], _ = corrupt(
+            obs[self.image_key], self._family, self.level, self._frame_rng
+        )
+        return obs

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vlascope_gym.agents import OpenVLAAgent, TinyVLA
+from vlascope_gym.agents import OpenVLAAgent, TinyVLA, openvla
 
 TARGET_OVERHEAD = 0.02
 INSTRUCTION = "pick up the black bowl between the plate and the ramekin and place it on the plate"
@@ -54,6 +54,48 @@ def hidden_state_captures(agent: OpenVLAAgent, inputs: dict) -> tuple[np.ndarray
     n_patches = embeds.shape[0] - inputs["input_ids"].shape[1]
     initial = torch.cat([embeds[1 : 1 + n_patches].mean(0), embeds[1 + n_patches :].mean(0)])
     return initial.cpu().numpy(), prefill[-1][0, -1].float().cpu().numpy()
+
+
+class _TimedCapture(openvla._PrefillCapture):
+    """The agent's capture with its own work (install, hook bodies, removal) timed."""
+
+    spent = 0.0
+
+    def _timed(self, fn: Callable[[], object]) -> object:
+        start = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            _TimedCapture.spent += time.perf_counter() - start
+
+    def _on_llm_inputs(self, *args: object) -> None:
+        self._timed(lambda: super(_TimedCapture, self)._on_llm_inputs(*args))
+
+    def _on_final_norm(self, *args: object) -> None:
+        self._timed(lambda: super(_TimedCapture, self)._on_final_norm(*args))
+
+    def __enter__(self) -> _TimedCapture:
+        self._timed(super().__enter__)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._timed(lambda: super(_TimedCapture, self).__exit__(*exc))
+
+
+def direct_hook_cost(agent: OpenVLAAgent, inputs: dict, capture_initial: bool, n: int) -> float:
+    """Median seconds per generation spent in the capture's own code (end-to-end ratios on a
+    busy CPU are noisier than the effect; this bounds it from below, without dispatch)."""
+    original = openvla._PrefillCapture
+    openvla._PrefillCapture = _TimedCapture
+    try:
+        costs = []
+        for _ in range(n):
+            _TimedCapture.spent = 0.0
+            agent.generate(inputs, capture_initial=capture_initial)
+            costs.append(_TimedCapture.spent)
+    finally:
+        openvla._PrefillCapture = original
+    return statistics.median(costs)
 
 
 def main() -> int:
@@ -151,13 +193,29 @@ def main() -> int:
             f"{name:<15} {1e3 * median:>10.3f} {median / base:>8.4f} {paired:>13.4f} "
             f"[{q1:.4f}, {q3:.4f}]"
         )
+    for capture_initial, key in ((False, "hooks"), (True, "hooks+initial")):
+        cost = direct_hook_cost(agent, inputs, capture_initial, args.repeats)
+        results["variants"][key]["direct_cost_ms"] = 1e3 * cost
+        results["variants"][key]["direct_cost_fraction"] = cost / base
+        print(
+            f"{key}: the capture's own code takes {1e6 * cost:.0f} us per generation, "
+            f"{100 * cost / base:.3f} % of plain"
+        )
     kept = results["variants"]["hooks"]["paired_ratio"] - 1
     first = results["variants"]["hooks+initial"]["paired_ratio"] - 1
     verdict = "meets" if max(kept, first) < TARGET_OVERHEAD else "misses"
     print(
-        f"capture overhead (hooks): {100 * kept:+.2f} % per step, {100 * first:+.2f} % on the "
-        f"first step after reset; {verdict} the {100 * TARGET_OVERHEAD:.0f} % target"
+        f"capture overhead (hooks, paired median): {100 * kept:+.2f} % per step, "
+        f"{100 * first:+.2f} % on the first step after reset; {verdict} the "
+        f"{100 * TARGET_OVERHEAD:.0f} % target"
     )
+    q1, q3 = results["variants"]["hooks"]["paired_ratio_iqr"]
+    if q3 - q1 > TARGET_OVERHEAD:
+        print(
+            f"note: the paired ratios' IQR ({q3 - q1:.3f}) is wider than the target; the timings "
+            "are noisy (a busy machine?), so rely on the direct cost above or rerun"
+        )
+    results["verdict"] = verdict
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(results, f, indent=2)

@@ -363,6 +363,10 @@ def test_loading_errors_say_what_was_expected(tmp_path, tiny_dir):
     (tmp_path / "llama" / "config.json").write_text(json.dumps({"model_type": "llama"}))
     with pytest.raises(ValueError, match="'llama' checkpoint, not OpenVLA"):
         OpenVLAAgent.from_pretrained(tmp_path / "llama")
+    (tmp_path / "no_code").mkdir()
+    (tmp_path / "no_code" / "config.json").write_text(json.dumps({"model_type": "openvla"}))
+    with pytest.raises(ValueError, match="without the code to load it"):
+        OpenVLAAgent.from_pretrained(tmp_path / "no_code", trust_remote_code=True)
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="not readable JSON"):

@@ -306,6 +306,14 @@ class OpenVLAAgent:
         config = _read_checkpoint_config(path)
         model_type = config.get("model_type")
         if model_type == OPENVLA_MODEL_TYPE:
+            if "AutoModelForVision2Seq" not in (config.get("auto_map") or {}):
+                raise ValueError(
+                    f"{str(path)!r} is an OpenVLA checkpoint without the code to load it: "
+                    "config.json has no auto_map entry for AutoModelForVision2Seq. Hugging Face "
+                    "OpenVLA checkpoints carry configuration_prismatic.py, modeling_prismatic.py "
+                    "and processing_prismatic.py with auto_map entries; copy them (and the "
+                    "auto_map of openvla/openvla-7b's config.json) into the directory"
+                )
             if not trust_remote_code:
                 raise ValueError(
                     f"{str(path)!r} is an OpenVLA checkpoint whose model code ships in the "

@@ -15,6 +15,7 @@ from vlascope_gym.scoring.features import (
 )
 from vlascope_gym.scoring.model import VLAScope
 from vlascope_gym.scoring.rollout import Rollout
+from vlascope_gym.scoring.runtime import BundleError, Scorer, load
 from vlascope_gym.scoring.session import RiskContributions, RiskSession, SessionSnapshot
 from vlascope_gym.scoring.synthetic import SyntheticRollouts, make_synthetic_rollouts
 from vlascope_gym.scoring.validation import CVReport, RolloutPrediction, cross_validate
@@ -26,6 +27,7 @@ __all__ = [
     "AGGREGATIONS",
     "SHIFT_TYPES",
     "ActionFeatureStream",
+    "BundleError",
     "Aggregation",
     "CVReport",
     "Characterization",
@@ -34,11 +36,13 @@ __all__ = [
     "RiskSession",
     "Rollout",
     "RolloutPrediction",
+    "Scorer",
     "SessionSnapshot",
     "SyntheticRollouts",
     "VLAScope",
     "action_feature_prefixes",
     "action_features",
     "cross_validate",
+    "load",
     "make_synthetic_rollouts",
 ]

@@ -67,8 +67,10 @@ def aggregate_prefixes(
 class RepresentationStream:
     """Streaming aggregate of representations: ``update(h)`` in O(1), ``value`` any time.
 
-    The aggregate is ``total * scale``; :meth:`dot` evaluates ``u . value`` without forming
-    the vector, and :meth:`snapshot` copies the state needed to recover ``value`` later.
+    The aggregate is ``total * scale``. Each update writes the new total into a second
+    buffer and swaps the two, so the previous step's aggregate stays readable
+    (:attr:`previous_value`) without a copy per step. ``dim = 1`` streams aggregate
+    scalars (the session aggregates ``u . h`` that way).
     """
 
     kind = ""
@@ -78,10 +80,20 @@ class RepresentationStream:
         self.n = 0
         self.total = np.zeros(self.dim)
         self.scale = 0.0
+        self._previous = np.zeros(self.dim)
+        self._previous_scale = 0.0
 
-    def update(self, h: np.ndarray) -> None:
-        """Add the representation of the next step (a checked float64 ``(dim,)`` array)."""
+    def _combine(self, old: np.ndarray, h, out: np.ndarray) -> float:
+        """Write the new total into ``out``; return the new scale (``n`` not yet counted)."""
         raise NotImplementedError
+
+    def update(self, h) -> None:
+        """Add the representation of the next step (a checked float64 ``(dim,)`` array)."""
+        out = self._previous
+        scale = self._combine(self.total, h, out)
+        self._previous, self.total = self.total, out
+        self._previous_scale, self.scale = self.scale, scale
+        self.n += 1
 
     @property
     def value(self) -> np.ndarray:
@@ -90,9 +102,12 @@ class RepresentationStream:
             return np.full(self.dim, np.nan)
         return self.total * self.scale
 
-    def dot(self, u: np.ndarray) -> float:
-        """``u . value`` in one pass over ``total``."""
-        return float(u @ self.total) * self.scale
+    @property
+    def previous_value(self) -> np.ndarray:
+        """The aggregate before the last update (NaN before the second update)."""
+        if self.n < 2:
+            return np.full(self.dim, np.nan)
+        return self._previous * self._previous_scale
 
     def snapshot(self) -> tuple[np.ndarray, float]:
         """``(total, scale)`` copied: ``total * scale`` is the current aggregate."""
@@ -106,16 +121,15 @@ class CumulativeMean(RepresentationStream):
         >>> import numpy as np
         >>> s = CumulativeMean(2)
         >>> s.update(np.array([1.0, 0.0])); s.update(np.array([3.0, 2.0]))
-        >>> s.value.tolist()
-        [2.0, 1.0]
+        >>> s.value.tolist(), s.previous_value.tolist()
+        ([2.0, 1.0], [1.0, 0.0])
     """
 
     kind = "cumulative"
 
-    def update(self, h: np.ndarray) -> None:
-        self.total += h
-        self.n += 1
-        self.scale = 1.0 / self.n
+    def _combine(self, old, h, out) -> float:
+        np.add(old, h, out=out)
+        return 1.0 / (self.n + 1)
 
 
 class CurrentValue(RepresentationStream):
@@ -123,10 +137,9 @@ class CurrentValue(RepresentationStream):
 
     kind = "current"
 
-    def update(self, h: np.ndarray) -> None:
-        self.total[:] = h
-        self.n += 1
-        self.scale = 1.0
+    def _combine(self, old, h, out) -> float:
+        np.copyto(out, h)
+        return 1.0
 
 
 class ExponentialMean(RepresentationStream):
@@ -139,14 +152,13 @@ class ExponentialMean(RepresentationStream):
         check_aggregation("ema", alpha, 1)
         self.alpha = float(alpha)
 
-    def update(self, h: np.ndarray) -> None:
+    def _combine(self, old, h, out) -> float:
         if self.n == 0:
-            self.total[:] = h
+            np.copyto(out, h)
         else:
-            self.total *= 1.0 - self.alpha
-            self.total += self.alpha * h
-        self.n += 1
-        self.scale = 1.0
+            np.multiply(old, 1.0 - self.alpha, out=out)
+            out += self.alpha * np.asarray(h)
+        return 1.0
 
 
 class WindowMean(RepresentationStream):
@@ -160,14 +172,13 @@ class WindowMean(RepresentationStream):
         self.window = int(window)
         self._ring = np.zeros((self.window, self.dim))
 
-    def update(self, h: np.ndarray) -> None:
+    def _combine(self, old, h, out) -> float:
         slot = self.n % self.window
+        np.add(old, h, out=out)
         if self.n >= self.window:
-            self.total -= self._ring[slot]
+            out -= self._ring[slot]
         self._ring[slot] = h
-        self.total += h
-        self.n += 1
-        self.scale = 1.0 / min(self.n, self.window)
+        return 1.0 / min(self.n + 1, self.window)
 
 
 def make_stream(

@@ -16,6 +16,8 @@ or simulator transform; the gripper ``g`` is the raw decoded value and "closed" 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 COMMAND_DIM = 7
@@ -72,9 +74,9 @@ def action_features(commands: np.ndarray) -> np.ndarray:
 
     Example:
         >>> import numpy as np
-        >>> a = np.array([[0.1, 0, 0, 0, 0, 0, 1.0], [0.3, 0, 0, 0, 0, 0, -1.0]])
+        >>> a = np.array([[0.25, 0, 0, 0, 0, 0, 1.0], [0.75, 0, 0, 0, 0, 0, -1.0]])
         >>> action_features(a)[[0, 1, 7, 13]].tolist()
-        [0.0, 0.2, 0.2, 1.0]
+        [0.0, 0.5, 0.5, 1.0]
     """
     a = _check_commands(commands)
     if len(a) < 2:
@@ -128,14 +130,16 @@ class ActionFeatureStream:
     Keeps the sums of Eq. (action_statistics) and the previous command; no history.
     :meth:`update` returns the features of the prefix seen so far; with a single command
     the change features and the switching rate are NaN (they need an adjacent pair), the
-    magnitudes and the gripper mean are already defined.
+    magnitudes and the gripper mean are already defined. The sums are plain Python floats
+    (a 7-element update is cheaper that way than with NumPy) added in the same order as
+    :func:`action_feature_prefixes`, so the two agree bit for bit.
 
     Example:
         >>> import numpy as np
         >>> stream = ActionFeatureStream()
-        >>> _ = stream.update([0.1, 0, 0, 0, 0, 0, 1.0])
-        >>> stream.update([0.3, 0, 0, 0, 0, 0, -1.0])[[0, 1, 7, 13]].tolist()
-        [0.0, 0.2, 0.2, 1.0]
+        >>> _ = stream.update([0.25, 0, 0, 0, 0, 0, 1.0])
+        >>> stream.update([0.75, 0, 0, 0, 0, 0, -1.0])[[0, 1, 7, 13]].tolist()
+        [0.0, 0.5, 0.5, 1.0]
         >>> stream.k
         2
     """
@@ -146,36 +150,39 @@ class ActionFeatureStream:
     def reset(self) -> None:
         """Forget every command."""
         self.k = 0
-        # sums[0] = sum g, sums[1:7] = sum |a_j|; pair_sums[:6] = sum |da_j|, [6] = switches
-        self._sums = np.zeros(7)
-        self._pair_sums = np.zeros(7)
-        self._prev = np.zeros(COMMAND_DIM)
+        # sums = [sum g, sum |a_1| .. sum |a_6|]; pairs = [sum |da_1| .. sum |da_6|, switches]
+        self.sums = [0.0] * 7
+        self.pairs = [0.0] * 7
+        self._prev = [0.0] * COMMAND_DIM
 
     @staticmethod
-    def check_command(command: np.ndarray) -> np.ndarray:
-        """``command`` as a float64 ``(7,)`` array, or a ValueError naming what is wrong."""
+    def check_command(command) -> list[float]:
+        """``command`` as a list of 7 floats, or a ValueError naming what is wrong."""
         c = np.asarray(command, dtype=np.float64)
         if c.shape != (COMMAND_DIM,):
             raise ValueError(
                 f"command must have shape ({COMMAND_DIM},) [tx, ty, tz, rx, ry, rz, g], "
                 f"got {c.shape}"
             )
-        if not np.isfinite(c).all():
-            raise ValueError(f"command must be finite, got {c.tolist()}")
-        return c
+        values = c.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"command must be finite, got {values}")
+        return values
 
-    def push(self, command: np.ndarray) -> None:
+    def push(self, c: list[float]) -> None:
         """Add a command already checked by :meth:`check_command` (no validation here)."""
-        c = command
+        sums, pairs, prev = self.sums, self.pairs, self._prev
         if self.k:
-            self._pair_sums[:6] += np.abs(c[:6] - self._prev[:6])
-            self._pair_sums[6] += float((c[6] > 0) != (self._prev[6] > 0))
-        self._sums[0] += c[6]
-        self._sums[1:] += np.abs(c[:6])
-        self._prev[:] = c
+            for j in range(6):
+                pairs[j] += abs(c[j] - prev[j])
+            pairs[6] += float((c[6] > 0) != (prev[6] > 0))
+        sums[0] += c[6]
+        for j in range(6):
+            sums[j + 1] += abs(c[j])
+        self._prev = c
         self.k += 1
 
-    def update(self, command: np.ndarray) -> np.ndarray:
+    def update(self, command) -> np.ndarray:
         """Add one ``(7,)`` decoded command and return the ``(14,)`` features of the prefix.
 
         A rejected command (wrong shape, NaN or inf) raises a ValueError and leaves the
@@ -187,23 +194,18 @@ class ActionFeatureStream:
     @property
     def features(self) -> np.ndarray:
         """The ``(14,)`` features of the prefix seen so far (NaN before the first command)."""
-        out = np.full(N_ACTION_FEATURES, np.nan)
-        if self.k:
-            out[:7] = self._sums / self.k
-        if self.k > 1:
-            out[7:] = self._pair_sums / (self.k - 1)
-        return out
+        return features_from_sums(self.k, self.sums, self.pairs)
 
-    @property
-    def sums(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(sums, pair_sums)``: the running totals behind :attr:`features` (views)."""
-        return self._sums, self._pair_sums
+    def state(self) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+        """``(k, sums, pairs)`` copied; :func:`features_from_sums` turns it into features."""
+        return self.k, tuple(self.sums), tuple(self.pairs)
 
-    def state(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-        """A copy of the stream's state, for :meth:`restore`."""
-        return self.k, self._sums.copy(), self._pair_sums.copy(), self._prev.copy()
 
-    def restore(self, state: tuple[int, np.ndarray, np.ndarray, np.ndarray]) -> None:
-        """Return to a state taken by :meth:`state`."""
-        self.k = state[0]
-        self._sums[:], self._pair_sums[:], self._prev[:] = state[1], state[2], state[3]
+def features_from_sums(k: int, sums, pairs) -> np.ndarray:
+    """The ``(14,)`` features from the running sums of :class:`ActionFeatureStream`."""
+    out = np.full(N_ACTION_FEATURES, np.nan)
+    if k:
+        out[:7] = np.asarray(sums) / k
+    if k > 1:
+        out[7:] = np.asarray(pairs) / (k - 1)
+    return out

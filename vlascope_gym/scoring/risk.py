@@ -223,6 +223,19 @@ class RiskFeatures:
             reps = self.aggregation.prefixes(P) - self.projection.center
         return self.layout.model_features(type_index, actions[self.k_min - 1 : T], reps)
 
+    def from_raw(self, raw: np.ndarray) -> np.ndarray:
+        """Model-space rows from raw input rows (what ``risk.onnx`` computes before ``S_x``)."""
+        raw = np.atleast_2d(np.asarray(raw, dtype=np.float64))
+        lay = self.layout
+        blocks = []
+        if lay.use_type:
+            blocks.append(raw[:, :N_TYPES])
+        if lay.action_columns:
+            blocks.append(raw[:, [N_TYPES + c for c in lay.action_columns]])
+        if lay.use_representation:
+            blocks.append(self.projection(raw[:, HEAD_DIM:]))
+        return np.hstack(blocks)
+
     def raw_row(self, type_index: int | None, commands, representations) -> np.ndarray:
         """The raw input row at ``k = len(commands)``, recomputed from scratch.
 

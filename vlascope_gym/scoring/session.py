@@ -14,7 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vlascope_gym.scoring.features import ACTION_FEATURE_NAMES, ActionFeatureStream
+from vlascope_gym.scoring.features import (
+    ACTION_FEATURE_NAMES,
+    ActionFeatureStream,
+    features_from_sums,
+)
 from vlascope_gym.scoring.risk import RiskParameters
 from vlascope_gym.taxonomy import SHIFT_TYPES, check_shift_type
 
@@ -91,7 +95,10 @@ class RiskSession:
     return value is NaN while ``step < k_min`` and the failure probability afterwards.
     A rejected update (wrong shape, NaN or inf) raises a ValueError and changes nothing.
 
-    Sessions are independent: create one per rollout with ``scorer.session(ood_type)``.
+    Per step: the action sums (7 + 7 floats), one ``d_h`` dot product ``u . h`` whose
+    aggregate is the whole representation term of the logit, and one ``d_h`` addition to
+    the aggregate itself (kept for :meth:`contributions`). Sessions are independent:
+    create one per rollout with ``scorer.session(ood_type)``.
 
     Example:
         >>> from vlascope_gym import scoring
@@ -119,29 +126,38 @@ class RiskSession:
         self.k_min = params.k_min
         self.d_h = params.d_h
         self._offset = float(params.type_offsets[type_index]) - params.rep_offset
-        self._w_sums = params.action_weights[:7].copy()
-        self._w_pairs = params.action_weights[7:].copy()
+        self._w_sums = params.action_weights[:7].tolist()
+        self._w_pairs = params.action_weights[7:].tolist()
         self._u = params.u
         self._needs_rep = params.layout.use_representation
         self._actions = ActionFeatureStream()
-        self._reps = params.features.aggregation.stream(self.d_h)
+        aggregation = params.features.aggregation
+        self._reps = aggregation.stream(self.d_h)
+        self._score = aggregation.stream(1)  # the same aggregate of u . h_i
         self.step = 0
         self.risk = math.nan
         self.logit = math.nan
-        self._previous: SessionSnapshot | None = None
+        self._previous: tuple | None = None  # (step, logit, action state) of the last step
 
-    def check_representation(self, representation) -> np.ndarray:
-        """``representation`` as float64 ``(d_h,)``, or a ValueError naming the problem."""
+    def check_representation(self, representation) -> tuple[np.ndarray, float]:
+        """``(h, u . h)`` for a valid ``(d_h,)`` representation, else a ValueError.
+
+        Finiteness is read from ``u . h``: a NaN or inf element makes the dot product
+        non-finite (``inf * 0`` is NaN), so the common case costs no extra pass.
+        """
         h = np.asarray(representation, dtype=np.float64)
         if h.shape != (self.d_h,):
             raise ValueError(
                 f"representation must have shape ({self.d_h},) (the final-layer hidden state "
                 f"at the last prompt token), got {h.shape}"
             )
-        if not np.isfinite(h).all():
-            bad = int(np.flatnonzero(~np.isfinite(h))[0])
-            raise ValueError(f"representation must be finite; element {bad} is {h[bad]}")
-        return h
+        d = float(self._u @ h)
+        if not math.isfinite(d):
+            bad = np.flatnonzero(~np.isfinite(h))
+            if len(bad):
+                raise ValueError(f"representation must be finite; element {bad[0]} is {h[bad[0]]}")
+            raise ValueError("representation is too large: its weighted sum overflows")
+        return h, d
 
     def update(self, command, representation=None) -> float:
         """Add step ``k = step + 1``; return its failure risk (NaN while ``k < k_min``).
@@ -155,25 +171,27 @@ class RiskSession:
         k = self.step + 1
         h = None
         if representation is not None:
-            h = self.check_representation(representation)
+            h, d = self.check_representation(representation)
         elif self._needs_rep and k >= self.k_min:
             raise ValueError(
                 f"representation is required from step k_min = {self.k_min}: pass the "
                 f"({self.d_h},) hidden state of step {k}"
             )
+        actions = self._actions
         if k > self.k_min:
-            self._previous = self.snapshot()
-        self._actions.push(c)
+            self._previous = (self.step, self.logit, actions.state())
+        actions.push(c)
         self.step = k
         if k < self.k_min:
             return math.nan
+        sums, pairs, w_s, w_p = actions.sums, actions.pairs, self._w_sums, self._w_pairs
+        logit = self._offset
+        logit += sum([w_s[j] * sums[j] for j in range(7)]) / k
+        logit += sum([w_p[j] * pairs[j] for j in range(7)]) / (k - 1)
         if self._needs_rep:
             self._reps.update(h)
-        sums, pairs = self._actions.sums
-        logit = self._offset + float(self._w_sums @ sums) / k
-        logit += float(self._w_pairs @ pairs) / (k - 1)
-        if self._needs_rep:
-            logit += self._reps.dot(self._u)
+            self._score.update(d)
+            logit += float(self._score.total[0]) * self._score.scale
         self.logit = logit
         self.risk = sigmoid(logit)
         return self.risk
@@ -185,10 +203,15 @@ class RiskSession:
 
     def snapshot(self) -> SessionSnapshot:
         """The current state, to compare a later step against in :meth:`contributions`."""
-        rep = None
-        if self._needs_rep and self._reps.n:
-            rep = self._reps.value
+        rep = self._reps.value if self._needs_rep and self._reps.n else None
         return SessionSnapshot(self.step, self.logit, self._actions.features, rep)
+
+    def _previous_snapshot(self) -> SessionSnapshot | None:
+        if self._previous is None:
+            return None
+        step, logit, state = self._previous
+        rep = self._reps.previous_value if self._needs_rep else None
+        return SessionSnapshot(step, logit, features_from_sums(*state), rep)
 
     def _model_space(self, snap: SessionSnapshot) -> tuple[np.ndarray, np.ndarray]:
         s = snap.action_features
@@ -213,7 +236,7 @@ class RiskSession:
             since: a :meth:`snapshot` taken at a scored step of this session; by default the
                 previous step.
         """
-        ref = since if since is not None else self._previous
+        ref = since if since is not None else self._previous_snapshot()
         if self.step < self.k_min or ref is None:
             raise ValueError(
                 f"contributions need two scored steps (k >= k_min = {self.k_min}); "
@@ -227,9 +250,11 @@ class RiskSession:
         s_u, r_u = self._model_space(ref)
         s_v, r_v = self._model_space(self.snapshot())
         p = self.params
-        cols = p.layout.action_columns
         beta_s = p.action_weights
-        actions = {ACTION_FEATURE_NAMES[j]: float(beta_s[j] * (s_v[j] - s_u[j])) for j in cols}
+        actions = {
+            ACTION_FEATURE_NAMES[j]: float(beta_s[j] * (s_v[j] - s_u[j]))
+            for j in p.layout.action_columns
+        }
         return RiskContributions(
             step_from=ref.step,
             step_to=self.step,

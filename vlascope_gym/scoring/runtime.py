@@ -1,0 +1,267 @@
+"""Loading an ONNX bundle and serving it: ``scoring.load(dir)`` -> :class:`Scorer`.
+
+``load`` refuses a bundle that does not match its manifest: a missing or modified file
+(sha256), an unknown format version, graphs whose inputs or outputs differ from the
+manifest's dimensions, or streaming arrays that do not reproduce ``risk.onnx``. The
+error is a :class:`BundleError` naming the file.
+
+``scoring.load("builtin")`` loads the bundle shipped inside the package, at
+``vlascope_gym/scoring/builtin/``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+from scipy.special import expit
+
+from vlascope_gym.scoring.characterizer import Characterization, check_z0
+from vlascope_gym.scoring.export import (
+    BUNDLE_FILES,
+    FORMAT,
+    FORMAT_VERSION,
+    GRAPHS,
+    MANIFEST,
+    OOD_BINARY,
+    OOD_TYPE,
+    RISK,
+    RISK_STREAM,
+    sha256_of,
+)
+from vlascope_gym.scoring.risk import N_TYPES, RiskParameters
+from vlascope_gym.scoring.session import RiskSession
+from vlascope_gym.taxonomy import SHIFT_TYPES
+
+BUILTIN = "builtin"
+BUILTIN_PATH = Path(__file__).with_name("builtin")
+_PROBE_TOLERANCE = 1e-9
+
+
+class BundleError(ValueError):
+    """A bundle that is incomplete, modified or inconsistent; the message names the file."""
+
+
+def load(path: str | Path) -> Scorer:
+    """Load and verify a bundle written by :meth:`VLAScope.export`.
+
+    Args:
+        path: the bundle directory, or ``"builtin"`` for the bundle shipped in the package.
+
+    Example:
+        >>> import tempfile
+        >>> from vlascope_gym import scoring
+        >>> rollouts = scoring.make_synthetic_rollouts(n_tasks=3, n_id=4, n_ood=2,
+        ...     d_model=8, d_h=16, budget=40, seed=0)
+        >>> model = scoring.VLAScope(n_components=4).fit(rollouts)
+        >>> scorer = scoring.load(model.export(tempfile.mkdtemp()))
+        >>> ood = scorer.characterize(rollouts[9].z0)
+        >>> session = scorer.session(ood.type)
+        >>> r = rollouts[9]
+        >>> risk = [session.update(c, h) for c, h in zip(r.commands, r.representations)][-1]
+        >>> abs(risk - model.predict_risk(r, ood.type)[-1]) < 1e-9
+        True
+    """
+    if str(path) == BUILTIN:
+        if not (BUILTIN_PATH / MANIFEST).is_file():
+            raise FileNotFoundError(
+                f"the built-in bundle is not installed: {BUILTIN_PATH / MANIFEST} does not "
+                "exist yet; pass the directory of a bundle written by VLAScope.export"
+            )
+        path = BUILTIN_PATH
+    return Scorer(path)
+
+
+def _read_manifest(path: Path) -> dict:
+    if not path.is_dir():
+        raise FileNotFoundError(f"no bundle at {path}: not a directory")
+    file = path / MANIFEST
+    if not file.is_file():
+        raise FileNotFoundError(
+            f"{file} not found: {path} is not a vlascope bundle (write one with VLAScope.export)"
+        )
+    try:
+        manifest = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise BundleError(f"{MANIFEST}: not valid JSON ({err})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise BundleError(f"{MANIFEST}: 'format' must be {FORMAT!r}")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise BundleError(
+            f"{MANIFEST}: format_version {manifest.get('format_version')!r} is not supported "
+            f"(this vlascope_gym reads version {FORMAT_VERSION})"
+        )
+    for key in ("k_min", "dimensions", "shift_types", "risk", "files", "ood_threshold"):
+        if key not in manifest:
+            raise BundleError(f"{MANIFEST}: missing field {key!r}")
+    if list(manifest["shift_types"]) != list(SHIFT_TYPES):
+        raise BundleError(
+            f"{MANIFEST}: shift_types {manifest['shift_types']} differ from this package's "
+            f"{list(SHIFT_TYPES)}"
+        )
+    return manifest
+
+
+def _verify_files(path: Path, manifest: dict) -> None:
+    files = manifest["files"]
+    for name in BUNDLE_FILES:
+        if name not in files:
+            raise BundleError(f"{MANIFEST}: no entry for {name} under 'files'")
+        file = path / name
+        if not file.is_file():
+            raise BundleError(f"{name}: listed in the manifest but missing from {path}")
+        if sha256_of(file) != files[name].get("sha256"):
+            raise BundleError(
+                f"{name}: sha256 does not match the manifest; the file was modified or "
+                "comes from another bundle"
+            )
+
+
+def _load_graph(path: Path, name: str, width: int, out_shape: tuple) -> ort.InferenceSession:
+    try:
+        model = onnx.load_model(path / name)
+        onnx.checker.check_model(model, full_check=True)
+    except Exception as err:  # onnx raises several unrelated types for a broken file
+        raise BundleError(f"{name}: not a valid ONNX model ({err})") from None
+    in_name, out_name = GRAPHS[name]
+    inputs, outputs = model.graph.input, model.graph.output
+    if [i.name for i in inputs] != [in_name] or [o.name for o in outputs] != [out_name]:
+        raise BundleError(f"{name}: expected input {in_name!r} and output {out_name!r}")
+    dims = [d.dim_value for d in inputs[0].type.tensor_type.shape.dim]
+    if dims[1:] != [width]:
+        raise BundleError(f"{name}: input width {dims[1:]} differs from the manifest's {width}")
+    out_dims = [d.dim_value for d in outputs[0].type.tensor_type.shape.dim][1:]
+    if tuple(out_dims) != out_shape:
+        raise BundleError(f"{name}: output shape {out_dims} differs from {list(out_shape)}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    return ort.InferenceSession(
+        model.SerializeToString(), options, providers=["CPUExecutionProvider"]
+    )
+
+
+def _load_stream(path: Path, manifest: dict) -> RiskParameters:
+    try:
+        with np.load(path / RISK_STREAM, allow_pickle=False) as arrays:
+            params = RiskParameters.from_arrays(manifest["risk"], dict(arrays))
+    except (KeyError, ValueError, OSError) as err:
+        raise BundleError(f"{RISK_STREAM}: unreadable or incomplete ({err})") from None
+    lay = params.layout
+    n = len(lay.names)
+    if any(len(a) != n for a in (params.x_mean, params.x_scale, params.coef)):
+        raise BundleError(f"{RISK_STREAM}: arrays do not match the {n} model features")
+    if lay.use_representation and params.features.projection.components.shape != (
+        lay.n_components,
+        lay.d_h,
+    ):
+        raise BundleError(f"{RISK_STREAM}: pca_components must be ({lay.n_components}, {lay.d_h})")
+    return params
+
+
+class Scorer:
+    """A verified bundle, serving Module 1 and per-rollout risk sessions.
+
+    Attributes:
+        path: the bundle directory.
+        manifest: the parsed ``manifest.json`` (unknown fields are kept).
+        risk_params: the streaming form of the risk model.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.manifest = _read_manifest(self.path)
+        _verify_files(self.path, self.manifest)
+        dims = self.manifest["dimensions"]
+        try:
+            self.z0_dim = int(dims["z0"])
+            self.d_model = int(dims["d_model"])
+            self.d_h = int(dims["d_h"])
+            risk_width = int(dims["risk_input"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise BundleError(f"{MANIFEST}: bad 'dimensions' ({err})") from None
+        self.k_min = int(self.manifest["k_min"])
+        self.ood_threshold = float(self.manifest["ood_threshold"])
+        self._binary = _load_graph(self.path, OOD_BINARY, self.z0_dim, ())
+        self._types = _load_graph(self.path, OOD_TYPE, self.z0_dim, (len(SHIFT_TYPES),))
+        self._risk = _load_graph(self.path, RISK, risk_width, ())
+        self.risk_params = _load_stream(self.path, self.manifest)
+        if self.risk_params.d_h != self.d_h or self.risk_params.k_min != self.k_min:
+            raise BundleError(f"{RISK_STREAM}: d_h / k_min differ from the manifest")
+        self._probe()
+
+    def _probe(self) -> None:
+        """Check that the streaming arrays and ``risk.onnx`` are the same model."""
+        rng = np.random.default_rng(0)
+        p = self.risk_params
+        raw = np.zeros((N_TYPES, p.layout.input_dim))
+        raw[np.arange(N_TYPES), np.arange(N_TYPES)] = 1.0
+        raw[:, N_TYPES : N_TYPES + 14] = rng.uniform(0.0, 0.5, (N_TYPES, 14))
+        if p.layout.use_representation:
+            proj = p.features.projection
+            raw[:, N_TYPES + 14 :] = proj.mean + 0.1 * proj.scale * rng.standard_normal(
+                (N_TYPES, p.d_h)
+            )
+        expected = expit(p.logits(p.features.from_raw(raw)))
+        got = self.risk_from_features(raw)
+        if not np.allclose(got, expected, rtol=0.0, atol=_PROBE_TOLERANCE):
+            raise BundleError(
+                f"{RISK_STREAM}: does not reproduce {RISK} (max difference "
+                f"{np.abs(got - expected).max():.3g}); the bundle mixes two models"
+            )
+
+    @property
+    def shift_types(self) -> tuple[str, ...]:
+        return SHIFT_TYPES
+
+    def _z0_batch(self, Z0) -> np.ndarray:
+        Z = np.asarray(Z0, dtype=np.float64)
+        if Z.ndim != 2 or Z.shape[1] != self.z0_dim:
+            raise ValueError(f"z0 batch must have shape (n, {self.z0_dim}), got {Z.shape}")
+        if not np.isfinite(Z).all():
+            raise ValueError("z0 batch must be finite")
+        return Z
+
+    def predict_ood(self, Z0) -> np.ndarray:
+        """OOD scores of an ``(n, z0_dim)`` batch, through ``ood_binary.onnx``."""
+        return self._binary.run(None, {"z0": self._z0_batch(Z0)})[0]
+
+    def predict_type_proba(self, Z0) -> np.ndarray:
+        """``(n, 7)`` type probabilities, through ``ood_type.onnx``."""
+        return self._types.run(None, {"z0": self._z0_batch(Z0)})[0]
+
+    def characterize(self, z0) -> Characterization:
+        """Module 1 on one rollout's ``z0``: ``.score``, ``.type``, ``.type_probs``, ``.gate``."""
+        Z = check_z0(z0, self.z0_dim)[None]
+        return Characterization.from_outputs(
+            self.predict_ood(Z)[0], self.predict_type_proba(Z)[0], self.ood_threshold
+        )
+
+    def session(self, ood_type: str | None) -> RiskSession:
+        """A fresh streaming session for one rollout of predicted type ``ood_type``."""
+        return RiskSession(self.risk_params, ood_type)
+
+    def risk_from_features(self, raw) -> np.ndarray:
+        """Failure risks of raw input rows ``[one-hot (7), actions (14), aggregate (d_h)]``,
+        through ``risk.onnx``."""
+        X = np.asarray(raw, dtype=np.float64)
+        width = self.risk_params.layout.input_dim
+        if X.ndim != 2 or X.shape[1] != width:
+            raise ValueError(f"features must have shape (n, {width}), got {X.shape}")
+        if not np.isfinite(X).all():
+            raise ValueError("features must be finite")
+        return self._risk.run(None, {"features": X})[0]
+
+    def recompute_risk(self, ood_type: str | None, commands, representations) -> float:
+        """The risk at ``k = len(commands)`` recomputed from scratch through ``risk.onnx``."""
+        type_index = SHIFT_TYPES.index(ood_type) if ood_type is not None else None
+        row = self.risk_params.features.raw_row(type_index, commands, representations)
+        return float(self.risk_from_features(row[None])[0])
+
+    def __repr__(self) -> str:
+        return (
+            f"Scorer({str(self.path)!r}, z0_dim={self.z0_dim}, d_h={self.d_h}, k_min={self.k_min})"
+        )

@@ -114,6 +114,7 @@ def run_episode(env, agent, **reset_kw):
     obs, info = env.reset(**reset_kw)
     agent.reset()
     seen = {"images": [obs["agentview_image"]], "steps": [], "actions": []}
+    seen["init_state_id"] = info.get("init_state_id")
     while True:
         step = agent.act(obs)
         obs, _, term, trunc, info = env.step(step.action)
@@ -287,14 +288,12 @@ def test_records_the_built_in_scene(tmp_path):
     """The recorder on ``vlascope/LiberoSpatial-v0`` (64 px, 8 actions) with frames."""
     import vlascope_gym  # noqa: F401 - registers the env id
     from vlascope_gym.envs import LIBERO_SPATIAL_TASKS
+    from vlascope_gym.perturb import make_shift
 
     env = gym.make("vlascope/LiberoSpatial-v0", task_id=1, camera_size=64, max_steps=8)
     agent = TinyAgent()
     rec = RolloutRecorder(env, agent=agent, path=tmp_path, record_frames=True, jpeg_quality=95)
-    try:
-        seen = run_episode(rec, agent, seed=2, options={"init_state_id": 5, "rollout_id": "s"})
-    finally:
-        rec.close()
+    seen = run_episode(rec, agent, seed=2, options={"init_state_id": 5, "rollout_id": "s"})
     ds = RolloutDataset(tmp_path, strict=True)
     r = ds[0]
     assert r.T == 8 == len(seen["steps"]) and r.success == seen["success"]
@@ -306,3 +305,17 @@ def test_records_the_built_in_scene(tmp_path):
     assert np.abs(frames.astype(int) - np.stack(seen["images"])).mean() < 4
     assert ds.manifest.env["id"] == "vlascope/LiberoSpatial-v0"
     assert ds.manifest.env["kwargs"]["camera_size"] == 64 and "task_id" not in ds.manifest.env
+
+    # Composed shifts on the same scene (after the plain episode: shift wrappers register
+    # scene hooks on the shared env): the outer one is the category, both are kept.
+    shifted = make_shift(make_shift(env, "language", 2), "light", 3)
+    rec = RolloutRecorder(shifted, agent=agent, path=tmp_path)
+    seen = run_episode(rec, agent, seed=3, options={"rollout_id": "lang-light"})
+    r = RolloutDataset(tmp_path, strict=True)[0]
+    assert r.rollout_id == "lang-light" and r.T == 8
+    assert r.category == "light" and r.level == 3 and r.shift["params"]["intensity_factor"] > 0
+    assert [x["type"] for x in r.shift["shifts"]] == ["language", "light"]
+    assert r.original_instruction == LIBERO_SPATIAL_TASKS[1].instruction != r.instruction
+    assert r.instruction == r.shift["shifts"][0]["params"]["instruction"]
+    assert r.init_state_id == seen["init_state_id"] is not None  # from info: the seed chose it
+    env.close()

@@ -15,9 +15,11 @@ hooks during the same generation, so the model is neither forked nor run twice:
   (``(d_model,)``). Taken by a forward hook on the final norm, first call of the generation
   only; the decoding steps' calls are ignored.
 
-Hooks were measured against ``generate(output_hidden_states=True)`` by
-``benchmarks/capture_overhead.py``; the hooks cost less (that variant materialises every
-layer's states at every decoding step) and are kept. Both captures are pooled in float32.
+``benchmarks/capture_overhead.py`` measures the hooks against
+``generate(output_hidden_states=True)``: the hooks' own code takes well under 1 % of a
+generation, while ``output_hidden_states`` makes every decoding step return every layer's
+states and was no cheaper end to end, so the hooks are kept. Both captures are pooled in
+float32.
 
 Loading goes through ``AutoModelForVision2Seq`` / ``AutoProcessor`` for every checkpoint:
 OpenVLA's Hugging Face checkpoints (``model_type`` ``"openvla"``, code in the directory via

@@ -387,6 +387,9 @@ class RobosuiteGymEnv(gym.Env):
     def render_camera(self, camera_name: str, size: int) -> np.ndarray:
         """Render ``camera_name`` at ``size`` x ``size`` in LIBERO's (upside-down) orientation."""
         self._ensure_renderer()
+        # robosuite draws into whichever GL context is current: after another env in this
+        # process made or closed its own, that is not this env's.
+        self.sim._render_context_offscreen.gl_ctx.make_current()
         return self.sim.render(width=size, height=size, camera_name=camera_name)
 
     def _observe(self) -> dict[str, Any]:

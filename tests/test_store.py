@@ -212,14 +212,21 @@ def corrupt(path: Path, how: str) -> None:
         path.write_bytes(b"")
     else:
         with h5py.File(path, "r+") as f:
+            meta = json.loads(f.attrs["meta"])
             if how == "no_commands":
                 del f["commands"]
             elif how == "bad_category":
-                f.attrs["category"] = "weather"
+                meta["category"] = "weather"
             elif how == "wrong_T":
-                f.attrs["T"] = 99
+                meta["T"] = 99
+            elif how == "bool_task":
+                meta["task_id"] = True
             elif how == "not_a_rollout":
-                f.attrs["format"] = "something else"
+                meta["format"] = "something else"
+            elif how == "no_meta":
+                del f.attrs["meta"]
+            if how != "no_meta":
+                f.attrs["meta"] = json.dumps(meta)
 
 
 @pytest.mark.parametrize(
@@ -232,6 +239,8 @@ def corrupt(path: Path, how: str) -> None:
         ("bad_category", "category 'weather' is not one of"),
         ("wrong_T", r"shape \(6, 7\), expected \(99, 7\)"),
         ("not_a_rollout", "not a vlascope rollout file"),
+        ("no_meta", "not a vlascope rollout file"),
+        ("bool_task", "metadata 'task_id' must be int, got True"),
     ],
 )
 def test_invalid_file_is_named_skipped_or_raised(tmp_path, how, reason):

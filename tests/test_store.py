@@ -462,3 +462,17 @@ def test_docstring_examples_run():
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
         assert result.failed == 0, module.__name__
     assert doctest.testmod(writer).attempted > 0
+
+
+def test_jsonable_conversions():
+    from vlascope_gym.data.jsonable import dumps, to_jsonable
+
+    value = {
+        1: np.float32(0.5), "nan": float("nan"), "inf": -np.inf, "t": (1, np.int64(2)),
+        "s": {3, 1}, "p": Path("a/b"), "o": object(), "b": np.bool_(True), "cls": Path,
+    }  # fmt: skip
+    assert to_jsonable(value) == {
+        "1": 0.5, "nan": "nan", "inf": "-inf", "t": [1, 2], "s": [1, 3], "p": "a/b",
+        "o": {"class": "builtins.object"}, "b": True, "cls": "pathlib.Path",
+    }  # fmt: skip
+    assert json.loads(dumps(value))["inf"] == "-inf"  # strict JSON: no NaN/Infinity literals

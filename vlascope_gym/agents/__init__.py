@@ -10,6 +10,7 @@ import importlib
 from typing import Any
 
 from vlascope_gym.agents.base import AgentStep, VLAAgent
+from vlascope_gym.agents.oracle import OracleAgent
 
 # name -> module, imported on first attribute access (these need torch + transformers).
 _TORCH_EXPORTS = {
@@ -37,4 +38,4 @@ def __dir__() -> list[str]:
     return sorted([*globals(), *_TORCH_EXPORTS])
 
 
-__all__ = ["AgentStep", "OpenVLAAgent", "TinyVLA", "VLAAgent"]
+__all__ = ["AgentStep", "OpenVLAAgent", "OracleAgent", "TinyVLA", "VLAAgent"]

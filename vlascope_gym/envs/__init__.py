@@ -28,6 +28,7 @@ _LAZY = {
     "LiberoSpatialEnv": "vlascope_gym.envs.libero_spatial",
     "LiberoSpatialScene": "vlascope_gym.envs.scene",
     "DISTRACTORS": "vlascope_gym.envs.scene",
+    "LiberoEnv": "vlascope_gym.envs.libero",
 }
 
 __all__ = [

@@ -26,9 +26,17 @@ from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from robosuite.utils import transform_utils
 
-from vlascope_gym.envs.hooks import SceneHook
+from vlascope_gym.envs.hooks import SceneHookHost
 
-__all__ = ["RobosuiteGymEnv", "SETTLE_ACTION", "INSTRUCTION_CHARSET", "check_render_args"]
+__all__ = [
+    "RobosuiteGymEnv",
+    "SETTLE_ACTION",
+    "INSTRUCTION_CHARSET",
+    "ACTION_SPACE",
+    "check_action",
+    "check_render_args",
+    "observation_space",
+]
 
 SETTLE_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 """What ``reset`` executes ``settle_steps`` times: hold still, gripper open."""
@@ -37,6 +45,25 @@ INSTRUCTION_CHARSET = frozenset(string.printable)
 """Characters an instruction may contain (printable ASCII, so rephrasings fit)."""
 
 MAX_INSTRUCTION_LENGTH = 512
+
+
+ACTION_SPACE = spaces.Box(-1.0, 1.0, (7,), np.float32)
+"""OSC_POSE deltas ``[dx, dy, dz, drx, dry, drz]`` and the gripper (-1 open, +1 close)."""
+
+
+def observation_space(camera_size: int | None, wrist_image: bool) -> spaces.Dict:
+    """The scene envs' observation space (no images when ``camera_size`` is None)."""
+    obs_spaces: dict[str, spaces.Space] = {}
+    if camera_size is not None:
+        img = spaces.Box(0, 255, (camera_size, camera_size, 3), np.uint8)
+        obs_spaces["agentview_image"] = img
+        if wrist_image:
+            obs_spaces["wrist_image"] = img
+    obs_spaces["robot_state"] = spaces.Box(-np.inf, np.inf, (8,), np.float32)
+    obs_spaces["instruction"] = spaces.Text(
+        max_length=MAX_INSTRUCTION_LENGTH, min_length=1, charset=INSTRUCTION_CHARSET
+    )
+    return spaces.Dict(obs_spaces)
 
 
 def check_render_args(
@@ -66,7 +93,30 @@ def check_render_args(
             raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
 
 
-class RobosuiteGymEnv(gym.Env):
+def check_action(action) -> np.ndarray:
+    """The action as a float64 ``(7,)`` array clipped to [-1, 1]; a ValueError names what is
+    wrong with a wrong shape, a non-numeric or a non-finite action."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(
+            f"action must be 7 numbers [dx, dy, dz, drx, dry, drz, gripper]; got {action!r}"
+        ) from err
+    if a.shape != (7,):
+        raise ValueError(
+            f"action must have shape (7,) = [dx, dy, dz, drx, dry, drz, gripper]; "
+            f"got shape {a.shape}"
+        )
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise ValueError(
+            f"action has non-finite entries at index {bad.tolist()}: {a.tolist()}; "
+            f"every entry must be a finite number in [-1, 1]"
+        )
+    return np.clip(a, -1.0, 1.0)
+
+
+class RobosuiteGymEnv(SceneHookHost, gym.Env):
     """A robosuite env as a Gymnasium env with the project's contract.
 
     Observation: ``Dict(agentview_image=Box(uint8, (H, W, 3)), robot_state=Box(float32, (8,)),
@@ -150,20 +200,9 @@ class RobosuiteGymEnv(gym.Env):
                 f"OSC_POSE (6) and a gripper (1)"
             )
 
-        obs_spaces = {}
-        if self.camera_size is not None:
-            img = spaces.Box(0, 255, (self.camera_size, self.camera_size, 3), np.uint8)
-            obs_spaces["agentview_image"] = img
-            if wrist_image:
-                obs_spaces["wrist_image"] = img
-        obs_spaces["robot_state"] = spaces.Box(-np.inf, np.inf, (8,), np.float32)
-        obs_spaces["instruction"] = spaces.Text(
-            max_length=MAX_INSTRUCTION_LENGTH, min_length=1, charset=INSTRUCTION_CHARSET
-        )
-        self.observation_space = spaces.Dict(obs_spaces)
-        self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
+        self.observation_space = observation_space(self.camera_size, wrist_image)
+        self.action_space = ACTION_SPACE
 
-        self._hooks: list[SceneHook] = []
         self._step = 0
         self._episode_over = True  # no episode until reset()
         self._needs_first_reset = True
@@ -234,38 +273,19 @@ class RobosuiteGymEnv(gym.Env):
 
     @property
     def eef_rotation(self) -> np.ndarray:
-        """World rotation matrix of the grip site (its y axis is the fingers' closing axis)."""
+        """World rotation matrix of the grip site (its x axis is the fingers' closing axis)."""
         return self.sim.data.site_xmat[self._eef_site].reshape(3, 3).copy()
+
+    @property
+    def robot_base_pos(self) -> np.ndarray:
+        """World position of the robot's base."""
+        body = self.sim.model.body_name2id(self.suite_env.robots[0].robot_model.root_body)
+        return self.sim.data.body_xpos[body].copy()
 
     @property
     def gripper_qpos(self) -> np.ndarray:
         """The two finger joint positions (about +-0.04 open, 0 closed)."""
         return self.sim.data.qpos[self._gripper_qpos_idx].copy()
-
-    # ---------------------------------------------------------------- hooks
-    def add_scene_hook(self, hook: SceneHook) -> None:
-        """Register a hook; it runs at every later reset, after those registered before it."""
-        for phase in ("adjust_regions", "after_placement", "before_observation"):
-            if not callable(getattr(hook, phase, None)):
-                raise TypeError(
-                    f"a scene hook needs the methods of vlascope_gym.envs.hooks.SceneHook; "
-                    f"{type(hook).__name__} has no callable {phase}()"
-                )
-        if not any(h is hook for h in self._hooks):
-            self._hooks.append(hook)
-
-    def remove_scene_hook(self, hook: SceneHook) -> None:
-        """Unregister a hook (ValueError if it is not registered)."""
-        for i, h in enumerate(self._hooks):
-            if h is hook:
-                del self._hooks[i]
-                return
-        raise ValueError(f"{hook!r} is not a registered scene hook of this env")
-
-    @property
-    def scene_hooks(self) -> tuple[SceneHook, ...]:
-        """The registered hooks, in the order they run."""
-        return tuple(self._hooks)
 
     # ---------------------------------------------------------------- reset
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -274,12 +294,12 @@ class RobosuiteGymEnv(gym.Env):
         self._episode_over = True  # stays so if anything below raises
         self._reset_scene(options)
         self.sim.forward()
-        for hook in self._hooks:
+        for hook in self.scene_hooks:
             hook.after_placement(self)
         self.sim.forward()
         for _ in range(self.settle_steps):
             self.suite_env.step(SETTLE_ACTION)
-        for hook in self._hooks:
+        for hook in self.scene_hooks:
             hook.before_observation(self)
         self.sim.forward()
         self._step = 0
@@ -319,7 +339,7 @@ class RobosuiteGymEnv(gym.Env):
                 "step() called after the episode ended (terminated or truncated, or a reset "
                 "that raised); call env.reset() to start a new one"
             )
-        action = self._check_action(action)
+        action = check_action(action)
         self.suite_env.step(action)
         self._step += 1
         success = self._is_success()
@@ -327,27 +347,6 @@ class RobosuiteGymEnv(gym.Env):
         self._episode_over = success or truncated
         reward = 1.0 if success else 0.0
         return self._observe(), reward, success, truncated, self._info(success)
-
-    @staticmethod
-    def _check_action(action) -> np.ndarray:
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as err:
-            raise ValueError(
-                f"action must be 7 numbers [dx, dy, dz, drx, dry, drz, gripper]; got {action!r}"
-            ) from err
-        if a.shape != (7,):
-            raise ValueError(
-                f"action must have shape (7,) = [dx, dy, dz, drx, dry, drz, gripper]; "
-                f"got shape {a.shape}"
-            )
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
-            raise ValueError(
-                f"action has non-finite entries at index {bad.tolist()}: {a.tolist()}; "
-                f"every entry must be a finite number in [-1, 1]"
-            )
-        return np.clip(a, -1.0, 1.0)
 
     # ------------------------------------------------------------- success
     def _is_success(self) -> bool:
@@ -382,7 +381,12 @@ class RobosuiteGymEnv(gym.Env):
         if self.sim._render_context_offscreen is None:
             from robosuite.utils.binding_utils import MjRenderContextOffscreen
 
-            MjRenderContextOffscreen(self.sim, device_id=self.suite_env.render_gpu_device_id)
+            context = MjRenderContextOffscreen(
+                self.sim, device_id=self.suite_env.render_gpu_device_id
+            )
+            # As robosuite sets up its own renderer: visual meshes only, no collision shapes.
+            context.vopt.geomgroup[0] = 0
+            context.vopt.geomgroup[1] = 1
 
     def render_camera(self, camera_name: str, size: int) -> np.ndarray:
         """Render ``camera_name`` at ``size`` x ``size`` in LIBERO's (upside-down) orientation."""

@@ -34,3 +34,42 @@ class SceneHook:
 
     def before_observation(self, env: Any) -> None:
         """After the settling actions, before the first observation is rendered."""
+
+
+_PHASES = ("adjust_regions", "after_placement", "before_observation")
+
+
+class SceneHookHost:
+    """Mixin for scene envs: the hook registry behind ``add_scene_hook`` / ``remove_scene_hook``.
+
+    The env's ``reset`` runs ``self.scene_hooks`` in order at each phase.
+    """
+
+    _hooks: list[SceneHook]
+
+    def add_scene_hook(self, hook: SceneHook) -> None:
+        """Register a hook; it runs at every later reset, after those registered before it.
+        Registering the same hook twice keeps one registration."""
+        for phase in _PHASES:
+            if not callable(getattr(hook, phase, None)):
+                raise TypeError(
+                    f"a scene hook needs the methods of vlascope_gym.envs.hooks.SceneHook; "
+                    f"{type(hook).__name__} has no callable {phase}()"
+                )
+        hooks = self.__dict__.setdefault("_hooks", [])
+        if not any(h is hook for h in hooks):
+            hooks.append(hook)
+
+    def remove_scene_hook(self, hook: SceneHook) -> None:
+        """Unregister a hook (ValueError if it is not registered)."""
+        hooks = self.__dict__.setdefault("_hooks", [])
+        for i, h in enumerate(hooks):
+            if h is hook:
+                del hooks[i]
+                return
+        raise ValueError(f"{hook!r} is not a registered scene hook of this env")
+
+    @property
+    def scene_hooks(self) -> tuple[SceneHook, ...]:
+        """The registered hooks, in the order they run."""
+        return tuple(self.__dict__.get("_hooks", ()))

@@ -350,14 +350,17 @@ class WoodenCabinet(CompositeBodyObject):
     drawer's floor (site ``<name>_drawer_floor`` on the drawer body).
 
     The drawer is wide enough that a 9 cm bowl in it keeps 5 cm between its rim and each side
-    wall: the finger collision shapes stick out past the pads, so a tighter drawer catches them.
+    wall, and its tray walls (``TRAY_WALL``) are lower than the bowl: the open fingers'
+    collision shapes stick out 2 cm past the pads a little above the fingertips, so a tighter or
+    deeper tray catches them.
     """
 
-    HALF_SIZE = (0.10, 0.12, 0.13)
+    HALF_SIZE = (0.10, 0.13, 0.13)
     DRAWER_TRAVEL = 0.18
     DRAWER_OPEN = 0.17
     WALL = 0.012
-    DRAWER_HALF = (0.088, 0.104, 0.034)  # the top drawer's tray, outside dimensions
+    DRAWER_HALF = (0.088, 0.114, 0.034)  # the top drawer's tray, outside dimensions
+    TRAY_WALL = 0.042  # height of the tray's side and back walls (its front panel is taller)
 
     def __init__(self, name: str):
         hx, hy, hz = self.HALF_SIZE
@@ -391,12 +394,13 @@ class WoodenCabinet(CompositeBodyObject):
         # Top drawer: an open tray and its front panel, centred on its own body.
         dx, dy, dz = self.DRAWER_HALF
         t = 0.006
+        hw = self.TRAY_WALL / 2
         front_half = [w / 2, hy - w - 0.002, top_drawer_h / 2 - 0.003]
         drawer_boxes = [
             ("floor", [dx, dy, t / 2], [0, 0, -dz + t / 2]),
-            ("wall_back", [t / 2, dy, dz], [-dx + t / 2, 0, 0]),
-            ("wall_l", [dx, t / 2, dz], [0, dy - t / 2, 0]),
-            ("wall_r", [dx, t / 2, dz], [0, -dy + t / 2, 0]),
+            ("wall_back", [t / 2, dy, hw], [-dx + t / 2, 0, -dz + hw]),
+            ("wall_l", [dx, t / 2, hw], [0, dy - t / 2, -dz + hw]),
+            ("wall_r", [dx, t / 2, hw], [0, -dy + t / 2, -dz + hw]),
             ("front", front_half, [dx + w / 2, 0, front_half[2] - dz]),
             ("handle", [0.008, 0.04, 0.006], [dx + w + 0.008, 0, front_half[2] - dz], dark),
         ]

@@ -1,0 +1,156 @@
+"""Per-step overhead of RiskMonitorWrapper over the bare step of the built-in scene.
+
+The same episode (task, initial state, seed, the oracle's actions) is run ``--repeats``
+times in each of two ways, alternating:
+
+- ``bare``: ``env.step(action)`` on the 256 px scene (physics and rendering);
+- ``monitored``: the same env under ``RiskMonitorWrapper``, fed the agent step as the
+  action (command, representation of the bundle's ``d_h``, ``z0`` at the first step).
+
+Reported: the median step time of each, their ratio (end-to-end, measured in this run),
+and the wrapper's own cost per step measured directly (monitored step minus the inner
+step it contains, timed by a thin wrapper between the two), as a fraction of the bare
+step's median. The target is under 1 %. End-to-end ratios of an 80 ms step on a busy CPU are
+noisier than a sub-millisecond effect; the direct cost is the figure to rely on.
+
+By default the bundle is fitted here on synthetic rollouts with the scripted agent's
+dimensions (z0 = 512, d_h = 256) and the gate is off, so every step is scored (the worst
+case); ``--bundle builtin`` or a directory measures a real one.
+
+    python benchmarks/monitor_overhead.py [--camera-size 256] [--steps 120] [--repeats 5]
+        [--d-h 256] [--bundle DIR] [--json F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import vlascope_gym  # noqa: F401  (registers the env id)
+from vlascope_gym import scoring
+from vlascope_gym.agents import AgentStep
+from vlascope_gym.agents.oracle import OracleAgent
+from vlascope_gym.wrappers import RiskMonitorWrapper
+
+TARGET_OVERHEAD = 0.01
+
+
+class InnerTimer(gym.Wrapper):
+    """Times the inner step, so that the monitor's own share is total minus this."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.last = 0.0
+
+    def step(self, action):
+        start = time.perf_counter()
+        out = self.env.step(action)
+        self.last = time.perf_counter() - start
+        return out
+
+
+def bundle_for(args) -> scoring.Scorer:
+    if args.bundle:
+        return scoring.load(args.bundle)
+    rollouts = scoring.make_synthetic_rollouts(
+        n_tasks=3, n_id=6, n_ood=3, d_model=args.d_h, d_h=args.d_h, budget=60, seed=args.seed
+    )
+    model = scoring.VLAScope(n_components=min(32, args.d_h)).fit(rollouts)
+    return scoring.load(model.export(tempfile.mkdtemp(prefix="monitor-bench-")))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--camera-size", type=int, default=256)
+    parser.add_argument("--task", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=120, help="steps per episode")
+    parser.add_argument("--repeats", type=int, default=5, help="episodes of each kind")
+    parser.add_argument("--d-h", type=int, default=256, help="synthetic bundle's d_h and d_model")
+    parser.add_argument("--bundle", help="a bundle directory or 'builtin' (default: synthetic)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args()
+
+    scorer = bundle_for(args)
+    rng = np.random.default_rng(args.seed)
+    z0 = rng.standard_normal(scorer.z0_dim)
+    reps = rng.standard_normal((args.steps, scorer.d_h)).astype(np.float32)
+
+    base = gym.make("vlascope/LiberoSpatial-v0", task_id=args.task, camera_size=args.camera_size)
+    timer = InnerTimer(base)
+    monitor = RiskMonitorWrapper(timer, scorer=scorer, gate=False)
+    oracle = OracleAgent(base)
+
+    # The oracle's actions for the episode, recorded once, replayed identically in every run.
+    obs, _ = base.reset(seed=args.seed, options={"init_state_id": 0})
+    oracle.reset()
+    actions = []
+    for _ in range(args.steps):
+        step = oracle.act(obs)
+        actions.append((step.action, step.command))
+        obs, _, terminated, truncated, _ = base.step(step.action)
+        if terminated or truncated:
+            break
+    n = len(actions)
+
+    bare, monitored, direct = [], [], []
+    for _ in tqdm(range(args.repeats), desc="episode pairs"):
+        base.reset(seed=args.seed, options={"init_state_id": 0})
+        for action, _ in actions:
+            start = time.perf_counter()
+            base.step(action)
+            bare.append(time.perf_counter() - start)
+        monitor.reset(seed=args.seed, options={"init_state_id": 0})
+        for k, (action, command) in enumerate(actions):
+            step = AgentStep(action, command, reps[k], z0 if k == 0 else None)
+            start = time.perf_counter()
+            monitor.step(step)
+            total = time.perf_counter() - start
+            monitored.append(total)
+            direct.append(total - timer.last)
+
+    bare_ms = 1e3 * statistics.median(bare)
+    mon_ms = 1e3 * statistics.median(monitored)
+    direct_us = 1e6 * statistics.median(direct)
+    q1, _, q3 = statistics.quantiles([1e6 * d for d in direct], n=4)
+    fraction = direct_us / (1e3 * bare_ms)
+    results = {
+        "camera_size": args.camera_size,
+        "steps_per_episode": n,
+        "repeats": args.repeats,
+        "z0_dim": scorer.z0_dim,
+        "d_h": scorer.d_h,
+        "bare_step_ms_median": bare_ms,
+        "monitored_step_ms_median": mon_ms,
+        "end_to_end_ratio": mon_ms / bare_ms,
+        "direct_overhead_us_median": direct_us,
+        "direct_overhead_us_iqr": [q1, q3],
+        "direct_overhead_fraction": fraction,
+        "verdict": "meets" if fraction < TARGET_OVERHEAD else "misses",
+    }
+    print(
+        f"\n{args.camera_size} px, {n} steps x {args.repeats} episodes each, bundle z0 "
+        f"{scorer.z0_dim}, d_h {scorer.d_h}, every step scored"
+    )
+    print(f"bare step       median {bare_ms:8.3f} ms")
+    print(f"monitored step  median {mon_ms:8.3f} ms   ratio {mon_ms / bare_ms:.4f} (end to end)")
+    print(
+        f"monitor's own work: median {direct_us:.1f} us per step (IQR {q1:.1f}-{q3:.1f}), "
+        f"{100 * fraction:.3f} % of the bare step; {results['verdict']} the "
+        f"{100 * TARGET_OVERHEAD:.0f} % target"
+    )
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(results, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,301 @@
+"""A scripted pick-and-place policy that reads the simulator: the built-in tasks' reference.
+
+:class:`OracleAgent` proves that every built-in task is solvable with this robot and
+controller within the action budget, and serves as an upper bound. It reads privileged state
+(the target's and the goal's poses, the hand's pose, the scene's collision geometry) from the
+env, not the image.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from vlascope_gym.agents.base import AgentStep
+
+__all__ = ["OracleAgent", "PHASES"]
+
+PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat")
+"""The oracle's phases, in order (``representation`` one-hot encodes the current one)."""
+
+# Where the grip site goes relative to the bowl's rim: this deep below the rim's top the finger
+# pads cover the vertical lip without the fingertips reaching the slanted flank.
+_GRASP_DEPTH = 0.010
+_CLEARANCE = 0.07  # hand height above the rim while approaching
+_CARRY_Z = 1.18  # lowest carrying height (world z) of the grip site
+_PRESS = 0.004  # lower the bowl this far into its goal's top before opening
+_REACH = 0.70  # beyond this horizontal distance from the base the Panda's tracking degrades
+
+# The open Panda hand in the grip site's frame (x: the fingers' closing axis, z: up here):
+# rectangles (x_lo, x_hi, y_lo, y_hi) and the height of their lowest point above the site.
+_HAND_PARTS = (
+    ((-0.104, 0.104, -0.032, 0.032), 0.026),  # the hand
+    ((0.038, 0.054, -0.01, 0.01), -0.012),  # each fingertip, open
+    ((-0.054, -0.038, -0.01, 0.01), -0.012),
+    ((0.038, 0.066, -0.011, 0.011), 0.01),  # each finger above its tip
+    ((-0.066, -0.038, -0.011, 0.011), 0.01),
+)
+_YAW_CANDIDATES = np.deg2rad([0.0, 22.5, -22.5, 45.0, -45.0, 67.5, -67.5, 90.0])
+
+
+class OracleAgent:
+    """Picks up the task's target and puts it on the goal, from privileged simulator state.
+
+    It follows the :class:`~vlascope_gym.agents.base.VLAAgent` protocol: ``act`` returns an
+    :class:`~vlascope_gym.agents.base.AgentStep` whose ``command`` uses OpenVLA's convention
+    (gripper 1 = open, 0 = closed) and whose ``action`` is the env action (gripper
+    ``-sign(2g - 1)``: -1 open, +1 close). ``representation`` is the oracle's own state: the
+    phase one-hot (8) and the hand's position error (3); ``initial`` (first ``act`` after
+    ``reset`` only) is the target's and goal's positions (6).
+
+    The grasp: one finger inside the bowl, one outside, around the rim's vertical lip. On its
+    first action the oracle chooses the hand's yaw and the side of the rim to grasp: among
+    candidate yaws (multiples of 22.5 degrees from the start) and both sides, those whose open
+    hand, lowered to the grasp, keeps 1 cm from every other object's collision shapes; of those,
+    the one needing the least turn, unless the hand would then be beyond comfortable reach
+    when the bowl is over the goal. Motion is a proportional controller on the grip site's
+    position with gain ``gain`` (a full-scale OSC delta moves the hand only about 1.3 cm per
+    step, so a unit gain would not finish in time) and on its orientation.
+
+    Args:
+        env: a built-in scene env (or a wrapper of one); the oracle reads ``env.unwrapped``.
+        gain: proportional gain from position error (m) to action units.
+
+    Example:
+        >>> import gymnasium as gym, vlascope_gym
+        >>> from vlascope_gym.agents import OracleAgent
+        >>> env = gym.make("vlascope/LiberoSpatial-v0", task_id=2, camera_size=None)
+        >>> agent = OracleAgent(env)
+        >>> obs, info = env.reset(seed=0, options={"init_state_id": 0}); agent.reset()
+        >>> done = False
+        >>> while not done:
+        ...     obs, reward, terminated, truncated, info = env.step(agent.act(obs).action)
+        ...     done = terminated or truncated
+        >>> info["success"], info["step"] < 220
+        (True, True)
+    """
+
+    def __init__(self, env: Any, *, gain: float = 40.0):
+        base = getattr(env, "unwrapped", env)
+        missing = [
+            name
+            for name in ("object_pose", "eef_pos", "eef_rotation", "task", "scene", "sim")
+            if not hasattr(base, name)
+        ]
+        if missing:
+            raise TypeError(
+                f"OracleAgent reads the built-in scene's state, so it needs a "
+                f"vlascope/LiberoSpatial-v0 env (or a wrapper of one); {type(base).__name__} "
+                f"has no {', '.join(missing)}"
+            )
+        if not np.isfinite(gain) or gain <= 0:
+            raise ValueError(f"gain must be a positive number; got {gain!r}")
+        self.env = base
+        self.gain = float(gain)
+        self.last_step: AgentStep | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode; call it after each ``env.reset``."""
+        self.phase = 0
+        self._phase_steps = 0
+        self._hold_rotation: np.ndarray | None = None
+        self._jaw: np.ndarray | None = None  # unit xy direction of the fingers' closing axis
+        self._side = 1
+        self._grasp_offset: np.ndarray | None = None
+        self._carry_z = _CARRY_Z
+        self._finger_qpos: np.ndarray | None = None
+        self._first = True
+        self.last_step = None
+
+    # ------------------------------------------------------------------ act
+    def act(self, obs: Any = None) -> AgentStep:
+        """The next action (``obs`` is not read: the oracle sees the simulator)."""
+        env = self.env
+        target, goal = env.task.target, env.task.goal
+        bowl_pos, _ = env.object_pose(target)
+        goal_pos, _ = env.object_pose(goal)
+        eef = env.eef_pos
+        rim_top = bowl_pos[2] + env.scene.top_height(target)
+        if self._jaw is None:
+            self._plan(bowl_pos, goal_pos, rim_top)
+        grasp_xy = bowl_pos[:2] + self._side * self._rim_radius() * self._jaw
+
+        gripper_open = True
+        phase = PHASES[self.phase]
+        if phase == "approach":
+            z = max(rim_top + _CLEARANCE, min(eef[2], _CARRY_Z))
+            target_pos = np.array([*grasp_xy, z])
+            done = (
+                self._reached(eef, target_pos, 0.008)
+                and np.linalg.norm(self._rotation_error()) < 0.05
+            )
+        elif phase == "descend":
+            target_pos = np.array([*grasp_xy, rim_top - _GRASP_DEPTH])
+            done = self._reached(eef, target_pos, 0.004) or self._phase_steps > 30
+        elif phase == "close":
+            target_pos = np.array([*grasp_xy, rim_top - _GRASP_DEPTH])
+            gripper_open = False
+            done = self._fingers_settled() or self._phase_steps > 25
+        elif phase == "lift":
+            gripper_open = False
+            if self._grasp_offset is None:  # frozen at the grasp: the bowl now rises with us
+                self._grasp_offset = eef[:2] - bowl_pos[:2]
+                self._carry_z = max(_CARRY_Z, eef[2] + 0.10)
+            target_pos = np.array([*(bowl_pos[:2] + self._grasp_offset), self._carry_z])
+            done = eef[2] > self._carry_z - 0.01
+        elif phase == "carry":
+            gripper_open = False
+            offset = eef[:2] - bowl_pos[:2]  # the bowl may have swung a little in the grasp
+            target_pos = np.array([*(goal_pos[:2] + offset), self._carry_z])
+            done = self._reached(eef[:2], target_pos[:2], 0.006)
+        elif phase == "lower":
+            gripper_open = False
+            offset = eef - bowl_pos
+            goal_top = goal_pos[2] + env.scene.top_height(goal)
+            z = goal_top + env.scene.half_height(target) - _PRESS + offset[2]
+            target_pos = np.array([*(goal_pos[:2] + offset[:2]), z])
+            # Open only once the bowl stands on the goal: a bowl dropped from the fingers tips
+            # over the side still held and lands off-centre.
+            done = env.scene.in_contact(target, goal) or self._phase_steps > 40
+        elif phase == "release":
+            target_pos = eef.copy()
+            done = self._fingers_settled() or self._phase_steps > 25
+        else:  # retreat, then hold
+            target_pos = np.array([*eef[:2], rim_top + _CLEARANCE])
+            done = False
+
+        error = target_pos - eef
+        action = np.zeros(7)
+        action[:3] = np.clip(self.gain * error, -1.0, 1.0)
+        action[3:6] = np.clip(3.0 * self._rotation_error(), -1.0, 1.0)
+        g = 1.0 if gripper_open else 0.0  # OpenVLA's convention: 1 = open
+        action[6] = -np.sign(2 * g - 1)
+        command = action.copy()
+        command[6] = g
+
+        representation = np.zeros(len(PHASES) + 3)
+        representation[self.phase] = 1.0
+        representation[len(PHASES) :] = error
+        initial = np.concatenate([bowl_pos, goal_pos]) if self._first else None
+        self._first = False
+
+        self._phase_steps += 1
+        if done and self.phase < len(PHASES) - 1:
+            self.phase += 1
+            self._phase_steps = 0
+        self.last_step = AgentStep(
+            action=action.astype(np.float32),
+            command=command.astype(np.float32),
+            representation=representation.astype(np.float32),
+            initial=None if initial is None else initial.astype(np.float32),
+        )
+        return self.last_step
+
+    # ------------------------------------------------------------- planning
+    def _plan(self, bowl_pos: np.ndarray, goal_pos: np.ndarray, rim_top: float) -> None:
+        """Choose the hand's yaw and the rim side to grasp (see the class docstring)."""
+        start = self.env.eef_rotation
+        jaw0 = start[:2, 0] / max(np.linalg.norm(start[:2, 0]), 1e-9)
+        obstacles = _obstacle_footprints(self.env, exclude=self.env.task.target)
+        base = self.env.robot_base_pos[:2]
+        grasp_z = rim_top - _GRASP_DEPTH
+        best = None
+        for yaw in _YAW_CANDIDATES:
+            c, s = np.cos(yaw), np.sin(yaw)
+            jaw = np.array([c * jaw0[0] - s * jaw0[1], s * jaw0[0] + c * jaw0[1]])
+            for side in (1, -1):
+                grasp = bowl_pos[:2] + side * self._rim_radius() * jaw
+                clearance = _hand_clearance(grasp, jaw, grasp_z, obstacles)
+                reach = np.linalg.norm(goal_pos[:2] + (grasp - bowl_pos[:2]) - base)
+                cost = abs(yaw) + 20.0 * max(0.0, reach - _REACH)
+                key = (clearance < 0.01, cost)
+                if best is None or key < best[0]:
+                    best = (key, yaw, jaw, side)
+        _, yaw, self._jaw, self._side = best
+        c, s = np.cos(yaw), np.sin(yaw)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._hold_rotation = turn @ start
+
+    def _rim_radius(self) -> float:
+        from vlascope_gym.envs.objects import BOWL_RIM_RADIUS, BOWL_WALL
+
+        return BOWL_RIM_RADIUS - BOWL_WALL / 2  # every built-in target is a black bowl
+
+    # -------------------------------------------------------------- helpers
+    def _fingers_settled(self) -> bool:
+        """Whether the fingers stopped moving (closed on the rim, or fully open/closed)."""
+        q = self.env.gripper_qpos
+        settled = (
+            self._phase_steps >= 4
+            and self._finger_qpos is not None
+            and float(np.max(np.abs(q - self._finger_qpos))) < 2e-4
+        )
+        self._finger_qpos = q
+        return settled
+
+    @staticmethod
+    def _reached(current: np.ndarray, target: np.ndarray, tol: float) -> bool:
+        return bool(np.linalg.norm(np.asarray(target) - np.asarray(current)) < tol)
+
+    def _rotation_error(self) -> np.ndarray:
+        """Axis-angle (world frame) that turns the hand to its planned orientation."""
+        r = self._hold_rotation @ self.env.eef_rotation.T
+        angle = np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))
+        if angle < 1e-6:
+            return np.zeros(3)
+        axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+        return axis / (2 * np.sin(angle)) * angle
+
+
+def _obstacle_footprints(env: Any, exclude: str) -> list[tuple]:
+    """The collision geoms of every scene object but ``exclude``, as footprints on the table:
+    ``("box", centre, axes (2x2), half sizes, top z)`` for upright boxes, ``("disc", centre,
+    radius, top z)`` for anything else (its corners' bounding circle)."""
+    scene = env.scene
+    model, data = env.sim.model, env.sim.data
+    footprints = []
+    for name, geoms in scene.geom_ids.items():
+        if name == exclude:
+            continue
+        for gid in geoms:
+            aabb = model.geom_aabb[gid]
+            rot = data.geom_xmat[gid].reshape(3, 3)
+            centre = data.geom_xpos[gid] + rot @ aabb[:3]
+            signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+            corners = centre + (signs * aabb[3:]) @ rot.T
+            top = corners[:, 2].max()
+            if abs(rot[2, 2]) > 0.999:  # upright: its footprint is a rectangle
+                footprints.append(("box", centre[:2], rot[:2, :2], aabb[3:5], top))
+            else:
+                radius = np.linalg.norm(corners[:, :2] - centre[:2], axis=1).max()
+                footprints.append(("disc", centre[:2], radius, top))
+    return footprints
+
+
+def _hand_clearance(grasp: np.ndarray, jaw: np.ndarray, grasp_z: float, footprints) -> float:
+    """Least horizontal distance between the open hand at the grasp and an obstacle that rises
+    above the hand part's lowest point (negative: they overlap)."""
+    across = np.array([-jaw[1], jaw[0]])
+    least = np.inf
+    for (x_lo, x_hi, y_lo, y_hi), above in _HAND_PARTS:
+        u = np.linspace(x_lo, x_hi, 9)
+        v = np.linspace(y_lo, y_hi, 3)
+        uu, vv = np.meshgrid(u, v)
+        points = grasp + uu.reshape(-1, 1) * jaw + vv.reshape(-1, 1) * across
+        bottom = grasp_z + above
+        for fp in footprints:
+            if fp[-1] <= bottom:
+                continue
+            if fp[0] == "box":
+                _, centre, axes, half, _ = fp
+                local = np.abs((points - centre) @ axes) - half
+                outside = np.linalg.norm(np.maximum(local, 0.0), axis=1)
+                inside = np.minimum(local.max(axis=1), 0.0)
+                dist = outside + inside
+            else:
+                _, centre, radius, _ = fp
+                dist = np.linalg.norm(points - centre, axis=1) - radius
+            least = min(least, float(dist.min()))
+    return least

@@ -187,15 +187,18 @@ def test_reset_starts_a_new_episode(rollouts, scorer):
 # -- alarms ---------------------------------------------------------------------------------
 
 
-def first_above(risks, threshold):
-    return next(k for k, p in enumerate(risks, start=1) if p > threshold)
-
-
-def test_threshold_alarm_flags_from_the_first_crossing(rollouts, scorer):
+@pytest.fixture(scope="module")
+def crossing(rollouts, scorer):
+    """A failed rollout, its risks, a threshold (their median) and the step first above it."""
     r = pick(rollouts, scorer, gate=True, failed=True)
     _, risks = reference_risks(scorer, r, BUDGET)
     threshold = float(np.nanmedian(risks))
-    k_alarm = first_above(risks, threshold)
+    k_alarm = next(k for k, p in enumerate(risks, start=1) if p > threshold)
+    return r, risks, threshold, k_alarm
+
+
+def test_threshold_alarm_flags_from_the_first_crossing(scorer, crossing):
+    r, _, threshold, k_alarm = crossing
     agent = ReplayAgent(r)
     env = RiskMonitorWrapper(pendulum(), agent=agent, scorer=scorer, alarm=threshold)
     infos = run_episode(env, agent, BUDGET)[1:]
@@ -204,11 +207,8 @@ def test_threshold_alarm_flags_from_the_first_crossing(rollouts, scorer):
     assert env.alarmed
 
 
-def test_truncate_ends_the_episode_at_the_alarm(rollouts, scorer):
-    r = pick(rollouts, scorer, gate=True, failed=True)
-    _, risks = reference_risks(scorer, r, BUDGET)
-    threshold = float(np.nanmedian(risks))
-    k_alarm = first_above(risks, threshold)
+def test_truncate_ends_the_episode_at_the_alarm(scorer, crossing):
+    r, _, threshold, k_alarm = crossing
     agent = ReplayAgent(r)
     env = RiskMonitorWrapper(
         pendulum(), agent=agent, scorer=scorer, alarm=threshold, on_alarm="truncate"
@@ -228,11 +228,8 @@ def test_truncate_ends_the_episode_at_the_alarm(rollouts, scorer):
     assert not truncated and not info["alarm"] and info["risk_step"] == 1
 
 
-def test_conformal_alarm_from_the_manifest(rollouts, scorer, bundle, tmp_path):
-    r = pick(rollouts, scorer, gate=True, failed=True)
-    _, risks = reference_risks(scorer, r, BUDGET)
-    threshold = float(np.nanmedian(risks))
-    k_cross = first_above(risks, threshold)
+def test_conformal_alarm_from_the_manifest(bundle, tmp_path, crossing):
+    r, risks, threshold, k_cross = crossing
     first = k_cross + 3  # armed only from here: an earlier crossing must not alarm
     path = with_alarm(
         bundle,

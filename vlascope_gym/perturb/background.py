@@ -242,7 +242,8 @@ class BackgroundShift(SceneShiftWrapper):
         table_geoms: str = TABLE_GEOMS,
         wall_geoms: str = WALL_GEOMS,
     ):
-        super().__init__(env, level, _BackgroundHook(level, table_geoms, wall_geoms))
+        hook = _BackgroundHook(level, table_geoms, wall_geoms)
+        super().__init__(env, level, hook, table_geoms=table_geoms, wall_geoms=wall_geoms)
 
     def draw(self, rng: np.random.Generator) -> dict[str, Any]:
         return {}  # the textures depend on the model's defaults: the hook draws them

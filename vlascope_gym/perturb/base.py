@@ -11,11 +11,12 @@ Reporting: each wrapper appends ``{"type", "level", "params"}`` to ``info["shift
 (innermost first) and sets ``info["shift"]`` to its own record, so the outermost shift is
 ``info["shift"]`` and every shift applied is in ``info["shifts"]``. An env with no shift
 wrapper carries no ``"shift"`` key; :class:`NoShift` marks an in-distribution episode
-explicitly with ``{"type": "id"}``. Records are shared between steps: read, don't mutate.
+explicitly with ``{"type": "id"}``.
 """
 
 from __future__ import annotations
 
+import copy
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -47,7 +48,11 @@ def check_subset(name: str, values, allowed: tuple[str, ...]) -> tuple[str, ...]
 
 
 def annotate(info: dict[str, Any], record: dict[str, Any]) -> dict[str, Any]:
-    """Add ``record`` to ``info["shifts"]`` and make it ``info["shift"]``."""
+    """Add a copy of ``record`` to ``info["shifts"]`` and make it ``info["shift"]``.
+
+    A copy per call: what one step returns must not change when a caller edits another's.
+    """
+    record = copy.deepcopy(record)
     info["shifts"] = [*info.get("shifts", ()), record]
     info["shift"] = record
     return info
@@ -67,7 +72,7 @@ def require_sim(env: gym.Env, who: str) -> None:
         )
 
 
-class ShiftWrapper(gym.Wrapper):
+class ShiftWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Base class of the seven shift wrappers.
 
     Subclasses set :attr:`shift_type` and implement :meth:`draw` (the episode's parameters,
@@ -78,7 +83,9 @@ class ShiftWrapper(gym.Wrapper):
 
     shift_type: ClassVar[str]
 
-    def __init__(self, env: gym.Env, level: int):
+    def __init__(self, env: gym.Env, level: int, **options: Any):
+        # Recorded like Gymnasium's own wrappers, so that env.spec can rebuild the stack.
+        gym.utils.RecordConstructorArgs.__init__(self, level=level, **options)
         super().__init__(env)
         self.level = check_level(level)
         self._shift_rng: np.random.Generator | None = None
@@ -129,8 +136,8 @@ class ShiftWrapper(gym.Wrapper):
 class SceneShiftWrapper(ShiftWrapper):
     """A shift that edits the MuJoCo scene through a :class:`ShiftHook` inside reset."""
 
-    def __init__(self, env: gym.Env, level: int, hook: ShiftHook):
-        super().__init__(env, level)
+    def __init__(self, env: gym.Env, level: int, hook: ShiftHook, **options: Any):
+        super().__init__(env, level, **options)
         require_sim(env, type(self).__name__)
         hook.check(env.unwrapped)  # before registering: a refused wrapper leaves no trace
         self.hook = hook
@@ -142,11 +149,11 @@ class SceneShiftWrapper(ShiftWrapper):
         For reusing one scene env under another shift. (Leaving a wrapper registered is
         harmless too: its disarmed hook restores the defaults at every later reset.)
         """
+        base = self.env.unwrapped
         self.hook.params = None
-        self.hook.restore(self.env.unwrapped)
-        remove = getattr(self.env.unwrapped, "remove_scene_hook", None)
-        if remove is not None:
-            remove(self.hook)
+        self.hook.restore(base)
+        if any(h is self.hook for h in getattr(base, "scene_hooks", ())):
+            base.remove_scene_hook(self.hook)
         return self.env
 
     def _arm(self, params: dict[str, Any]) -> None:
@@ -193,7 +200,7 @@ class ShiftHook(SceneHook):
         """Write the recorded defaults back now (model-editing hooks override this)."""
 
 
-class NoShift(gym.Wrapper):
+class NoShift(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Marks an unshifted (in-distribution) episode: ``info["shift"] = {"type": "id"}``.
 
     Observations, rewards and the scene are exactly the inner env's. Over an env that
@@ -209,6 +216,10 @@ class NoShift(gym.Wrapper):
     """
 
     RECORD: ClassVar[dict[str, Any]] = {"type": IN_DISTRIBUTION}
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        super().__init__(env)
 
     def _mark(self, info: dict[str, Any]) -> dict[str, Any]:
         if "shift" not in info:

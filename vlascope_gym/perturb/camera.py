@@ -189,7 +189,7 @@ class CameraShift(SceneShiftWrapper):
         if not isinstance(camera, str) or not camera:
             raise ValueError(f"camera must be a camera name such as 'agentview', got {camera!r}")
         modes = check_subset("modes", modes, CAMERA_MODES)
-        super().__init__(env, level, _CameraHook(camera))
+        super().__init__(env, level, _CameraHook(camera), camera=camera, modes=modes)
         self.camera, self.modes = camera, modes
 
     def draw(self, rng: np.random.Generator) -> dict[str, Any]:

@@ -132,7 +132,8 @@ def plasma_fractal(size: int, rng: np.random.Generator, decay: float = 2.0) -> n
 
 
 def fog(image: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
-    """Add ``strength`` times a plasma fractal, then rescale so the brightest pixel stays."""
+    """Add ``strength`` times a plasma fractal, then rescale so that nothing ends brighter
+    than the brightest input pixel (ImageNet-C's fog)."""
     _check_image(image)
     h, w = image.shape[:2]
     x = image.astype(np.float32) / 255.0
@@ -170,18 +171,24 @@ def corrupt(
         raise ValueError(f"unknown noise family {family!r}; expected one of {NOISE_FAMILIES}")
     p = NOISE_LEVELS[level]
     scale = image.shape[1] / NOISE_REFERENCE_WIDTH
+
+    def px(value: float, floor: float) -> float:
+        # Scaled down to a small image, the mildest blurs would round to no change at all;
+        # a floor of about a pixel keeps every level visible.
+        return max(value * scale, floor)
+
     if family == "motion_blur":
         angle = float(rng.uniform(-MOTION_ANGLE_DEG, MOTION_ANGLE_DEG))
-        radius, sigma = p.motion_radius * scale, p.motion_sigma * scale
+        radius, sigma = px(p.motion_radius, 2.0), px(p.motion_sigma, 1.0)
         params = {"radius_px": radius, "sigma_px": sigma, "angle_deg": angle}
         return motion_blur(image, radius, sigma, angle), params
     if family == "gaussian_blur":
-        sigma = p.gaussian_sigma * scale
+        sigma = px(p.gaussian_sigma, 0.7)
         return gaussian_blur(image, sigma), {"sigma_px": sigma}
     if family == "zoom_blur":
         return zoom_blur(image, p.zoom_max), {"max_zoom": p.zoom_max}
     if family == "fog":
         return fog(image, p.fog_strength, rng), {"strength": p.fog_strength}
-    sigma, shift = p.glass_sigma * scale, max(1, round(p.glass_shift * scale))
+    sigma, shift = px(p.glass_sigma, 0.5), max(1, round(p.glass_shift * scale))
     params = {"sigma_px": sigma, "max_shift_px": shift, "iterations": p.glass_iterations}
     return glass_blur(image, sigma, shift, p.glass_iterations, rng), params

@@ -69,7 +69,7 @@ class LanguageShift(ShiftWrapper):
 
     def __init__(self, env: gym.Env, level: int, *, kinds: tuple[str, ...] = KINDS):
         kinds = check_subset("kinds", kinds, KINDS)
-        super().__init__(env, level)
+        super().__init__(env, level, kinds=kinds)
         space = env.observation_space
         if not isinstance(space, gym.spaces.Dict) or not isinstance(
             space.spaces.get("instruction"), gym.spaces.Text

@@ -78,7 +78,8 @@ NOISE_FAMILIES: tuple[str, ...] = ("motion_blur", "gaussian_blur", "zoom_blur", 
 NOISE_REFERENCE_WIDTH = 256
 """Pixel parameters are for a 256-px-wide image (the frame size OpenVLA's LIBERO evaluation
 renders) and scale with the actual width, so a level blurs the same fraction of the view
-at 64 px as at 256 px."""
+at 128 px as at 256 px; on very small images a floor of about a pixel applies (see
+:func:`vlascope_gym.perturb.corruptions.corrupt`)."""
 
 
 @dataclass(frozen=True)

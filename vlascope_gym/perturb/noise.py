@@ -63,7 +63,7 @@ class NoiseShift(ShiftWrapper):
         image_key: str = "agentview_image",
     ):
         families = check_subset("families", families, NOISE_FAMILIES)
-        super().__init__(env, level)
+        super().__init__(env, level, families=families, image_key=image_key)
         image_box(env, image_key, type(self).__name__)
         self.families, self.image_key = families, image_key
         self._family: str | None = None

@@ -86,7 +86,7 @@ class RobotShift(SceneShiftWrapper):
     shift_type = "robot"
 
     def __init__(self, env: gym.Env, level: int, *, joint_pattern: str = ARM_JOINT_PATTERN):
-        super().__init__(env, level, _RobotHook(joint_pattern))
+        super().__init__(env, level, _RobotHook(joint_pattern), joint_pattern=joint_pattern)
         self.n_joints = len(arm_joints(env.unwrapped.sim, joint_pattern))
 
     def draw(self, rng: np.random.Generator) -> dict[str, Any]:

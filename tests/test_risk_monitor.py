@@ -207,6 +207,15 @@ def test_threshold_alarm_flags_from_the_first_crossing(scorer, crossing):
     assert env.alarmed
 
 
+def test_no_alarm_at_the_step_that_ends_the_episode(scorer, crossing):
+    r, _, threshold, k_alarm = crossing
+    agent = ReplayAgent(r)
+    env = RiskMonitorWrapper(pendulum(k_alarm), agent=agent, scorer=scorer, alarm=threshold)
+    infos = run_episode(env, agent, BUDGET)
+    assert infos[-1]["risk_step"] == k_alarm and infos[-1]["failure_risk"] > threshold
+    assert not any(i["alarm"] for i in infos)  # the outcome is known: nothing to predict
+
+
 def test_truncate_ends_the_episode_at_the_alarm(scorer, crossing):
     r, _, threshold, k_alarm = crossing
     agent = ReplayAgent(r)

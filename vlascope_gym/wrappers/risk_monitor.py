@@ -128,9 +128,10 @@ class RiskMonitorWrapper(gym.Wrapper):
       rollout called in-distribution gets no risk score, which is not a prediction that it
       succeeds (the paper's gated operation);
     - ``risk_step`` (int): ``k``, the policy actions executed so far (settling excluded);
-    - ``alarm`` (bool): whether the alarm policy has fired in this episode (it stays True
-      from the first step whose risk exceeds the threshold: the paper's ever-alarm rule,
-      which is also what the conformal threshold controls).
+    - ``alarm`` (bool): whether the alarm policy has fired in this episode. It stays True
+      from the first step whose risk exceeds the threshold (the paper's ever-alarm rule,
+      which is what the conformal threshold controls); the step that ends the episode
+      raises none, its outcome being known (the calibration scores steps up to ``T - 1``).
 
     The OOD fields come from the agent's ``initial`` (``z0``) at its first ``act`` after the
     reset, as in the paper: no extra forward pass. With ``characterize_at_reset=True`` the
@@ -330,8 +331,11 @@ class RiskMonitorWrapper(gym.Wrapper):
         risk = math.nan
         if self.session is not None:
             risk = self.session.update(command, representation)
+        # An alarm predicts the outcome, so the step that ends the episode (outcome known)
+        # raises none; the conformal calibration scores prefixes up to T - 1 likewise.
         fired = (
             not self._alarmed
+            and not (terminated or truncated)
             and self.alarm_threshold is not None
             and self.alarm_steps[0] <= k <= self.alarm_steps[1]
             and risk > self.alarm_threshold  # False for NaN
@@ -340,7 +344,7 @@ class RiskMonitorWrapper(gym.Wrapper):
         info = dict(info)
         info.update(self._ood_info)
         info.update(risk_step=k, failure_risk=risk, alarm=self._alarmed)
-        if fired and self.on_alarm == "truncate" and not terminated:
+        if fired and self.on_alarm == "truncate":
             truncated = True
             self._needs_reset = (
                 f"RiskMonitorWrapper: the alarm ended this episode at step {k} "

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from vlascope_gym.cli import main as vlascope
+from vlascope_gym.collect import AGENT_CHOICES, parse_shard, parse_tasks, parse_types
 from vlascope_gym.data import RolloutDataset, StoreMismatchError
-from vlascope_gym.data.collect import parse_shard, parse_tasks, parse_types
-from vlascope_gym.data.collection import check_shard, collect, rollout_id, shard_specs
+from vlascope_gym.data.collection import AGENTS, check_shard, collect, rollout_id, shard_specs
 from vlascope_gym.perturb import ShiftSampler
 from vlascope_gym.taxonomy import CATEGORIES
 
@@ -91,6 +91,10 @@ def test_argument_parsing(parse, text, expected):
 def test_bad_arguments(parse, text, match):
     with pytest.raises(argparse.ArgumentTypeError, match=match):
         parse(text)
+
+
+def test_the_command_offers_every_agent():
+    assert AGENT_CHOICES == AGENTS
 
 
 def test_bad_collect_calls(tmp_path):

@@ -15,7 +15,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("vlascope_gym.demo", "run monitored episodes on the built-in scene (the main job)"),
     "gallery": ("vlascope_gym.perturb.gallery", "draw every shift type at every level (PNG)"),
-    "collect": ("vlascope_gym.data.collect", "run the shift protocol, record every rollout"),
+    "collect": ("vlascope_gym.collect", "run the shift protocol, record every rollout"),
 }
 
 

@@ -20,11 +20,12 @@ import argparse
 import re
 from pathlib import Path
 
-from vlascope_gym.data.collection import AGENTS
-
 __all__ = ["add_arguments", "parse_shard", "parse_tasks", "parse_types", "run"]
 
 DEFAULT_OUT = Path("vlascope_out") / "rollouts"
+# vlascope_gym.data.collection.AGENTS, spelled out: importing the data package here would
+# load h5py and the scoring stack on every `vlascope --help`.
+AGENT_CHOICES = ("scripted", "oracle", "openvla")
 
 
 def parse_tasks(text: str) -> list[int]:
@@ -95,7 +96,7 @@ def _count(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--agent", choices=AGENTS, default="scripted", help="the policy")
+    parser.add_argument("--agent", choices=AGENT_CHOICES, default="scripted", help="the policy")
     parser.add_argument(
         "--checkpoint", type=Path, help="OpenVLA or TinyVLA checkpoint directory (--agent openvla)"
     )

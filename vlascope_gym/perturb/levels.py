@@ -127,9 +127,11 @@ class LightLevel:
     LIBERO-Plus varies diffuse, specular, ambient, direction, position and shadows but
     publishes no ranges, so the levels are defined here from the physical quantities:
     diffuse and specular intensity are multiplied by ``brighten`` or divided by ``dim``
-    (either, at random; brightening is bounded lower because the default scene is already
-    bright and saturates to white); the colour is tinted by channel factors drawn within
-    ``1 +- tint`` and rescaled to mean 1 (a change of colour, not of intensity); every
+    (either, at random; brightening stays small because the default scene's white table
+    is already close to saturation, so more light mostly washes it out); the colour is
+    tinted by channel factors drawn within ``1 +- tint`` and rescaled to mean 1 (a change
+    of colour, not of intensity); while shadows are on, intensity is halved to make up
+    for MuJoCo's shadow passes (:data:`vlascope_gym.perturb.light.SHADOW_COMPENSATION`); every
     light's direction turns by ``direction_deg`` about a random axis and its position moves
     by ``position_m`` in a random direction (which shows only in the shadows of the scene's
     directional lights); ``ambient`` is added to every light's ambient term; shadows are
@@ -146,11 +148,11 @@ class LightLevel:
 
 
 LIGHT_LEVELS: dict[int, LightLevel] = {
-    1: LightLevel(1.10, 1.3, 0.10, 10.0, 0.25, 0.02, 0.25),
-    2: LightLevel(1.20, 1.6, 0.15, 20.0, 0.50, 0.04, 0.35),
-    3: LightLevel(1.30, 2.0, 0.20, 30.0, 1.00, 0.06, 0.50),
-    4: LightLevel(1.40, 2.6, 0.30, 45.0, 1.50, 0.08, 0.65),
-    5: LightLevel(1.50, 3.5, 0.40, 60.0, 2.00, 0.10, 0.80),
+    1: LightLevel(1.05, 1.3, 0.10, 10.0, 0.25, 0.02, 0.25),
+    2: LightLevel(1.10, 1.6, 0.15, 20.0, 0.50, 0.04, 0.35),
+    3: LightLevel(1.15, 2.0, 0.20, 30.0, 1.00, 0.06, 0.50),
+    4: LightLevel(1.20, 2.6, 0.30, 45.0, 1.50, 0.08, 0.65),
+    5: LightLevel(1.30, 3.5, 0.40, 60.0, 2.00, 0.10, 0.80),
 }
 
 # -------------------------------------------------------------------------- background

@@ -12,6 +12,13 @@ from vlascope_gym.perturb.levels import LIGHT_LEVELS
 
 _FIELDS = ("light_pos", "light_dir", "light_diffuse", "light_specular", "light_ambient")
 
+SHADOW_COMPENSATION = 0.5
+"""Factor on diffuse and specular while shadows are on. MuJoCo draws shadow-casting lights
+in additive passes that are clamped one by one instead of together, so the same lights
+with shadows look far brighter (the default scene at 160 px: mean pixel 152 without
+shadows, 166 with, 157 with shadows at half intensity, whose table stays textured instead
+of washing out to white). Halving keeps "shadows on" a change of shadows, not of exposure."""
+
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)
@@ -57,6 +64,8 @@ class _LightHook(ShiftHook):
     def _apply(self, m, d) -> None:
         p, spec, rng = self.params, LIGHT_LEVELS[self.level], self.rng
         colour = p["intensity_factor"] * np.asarray(p["tint_rgb"])
+        if p["shadows"]:
+            colour = colour * SHADOW_COMPENSATION
         m.light_diffuse[:] = np.maximum(d["light_diffuse"] * colour, 0.0)
         m.light_specular[:] = np.maximum(d["light_specular"] * colour, 0.0)
         m.light_ambient[:] = d["light_ambient"] + spec.ambient * np.asarray(p["tint_rgb"])
@@ -88,7 +97,7 @@ class LightShift(SceneShiftWrapper):
 
     Args:
         env: a scene env (``unwrapped`` has ``sim`` and ``add_scene_hook``).
-        level: 1 (intensity x1.15 or /1.3, 10 deg) to 5 (x1.8 or /3.5, 60 deg).
+        level: 1 (intensity x1.05 or /1.3, 10 deg) to 5 (x1.3 or /3.5, 60 deg).
 
     Example:
         >>> import gymnasium as gym, vlascope_gym

@@ -27,22 +27,6 @@ import time
 import numpy as np
 
 
-class MethodScorer:
-    """The fitted method behind the baselines' ``session(instruction=, ood_type=)`` call."""
-
-    def __init__(self, model) -> None:
-        self.model = model
-
-    def session(self, *, instruction=None, ood_type=None):
-        inner = self.model.session(ood_type)
-
-        class _Session:
-            def update(self, command, representation=None, action=None):
-                return inner.update(command, representation)
-
-        return _Session()
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--d-h", type=int, default=4096, help="representation dimension")
@@ -58,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from vlascope_gym.baselines.actprobe import ActProbe
-    from vlascope_gym.baselines.latency import measure_latency, pick_cases
+    from vlascope_gym.baselines.latency import MethodScorer, measure_latency, pick_cases
     from vlascope_gym.baselines.logistic import ContextLogistic
     from vlascope_gym.baselines.safe import SafeLSTM, SafeMLP
     from vlascope_gym.scoring.model import VLAScope

@@ -12,9 +12,12 @@ from sklearn.metrics import roc_auc_score
 
 from vlascope_gym.baselines import CosineNearestNeighbourOOD, InstructionEncoder
 from vlascope_gym.baselines.cosine_nn import cosine_nn_cross_validate
-from vlascope_gym.baselines.latency import feed, measure_latency, prefix
+from vlascope_gym.baselines.latency import MethodScorer, feed, measure_latency, prefix
 from vlascope_gym.baselines.logistic import ContextLogistic
+from vlascope_gym.baselines.plots import plot_roc_auc_against_step
 from vlascope_gym.baselines.protocol import (
+    BaselineReport,
+    BaselineResult,
     characterizer_types,
     choose_validation_task,
     evaluate_baselines,
@@ -580,3 +583,47 @@ def test_type_context_baseline_runs_with_predicted_types(rollouts):
     assert rep["logistic-actions"].roc_auc_at(60)["mean"] > 0.8
     types = characterizer_types(small[:30], small[30:])
     assert np.mean([t == r.category for t, r in zip(types, small[30:], strict=True)]) > 0.9
+
+
+def test_method_latency_through_the_same_harness():
+    from vlascope_gym.scoring.model import VLAScope
+    from vlascope_gym.scoring.synthetic import make_synthetic_rollouts
+
+    rs = make_synthetic_rollouts(n_tasks=3, n_id=3, n_ood=1, d_model=8, d_h=16, budget=80)
+    rs = rs.materialize()
+    model = VLAScope(n_components=4).fit(rs)
+    scorer = MethodScorer(model)
+    r = next(r for r in rs if r.is_ood and r.T > 30)
+    s = scorer.session(instruction=r.instruction, ood_type=r.category)
+    risks = [feed(s, r, i) for i in range(30)]
+    direct = model.session(r.category)
+    expected = [direct.update(r.commands[i], r.representations[i]) for i in range(30)]
+    np.testing.assert_allclose(risks, expected, equal_nan=True)
+    assert s.step == 30
+    res = measure_latency(
+        scorer, [r], (30,), warmup=1, repeats=3, ood_types={r.rollout_id: r.category}
+    )
+    assert res[30]["n_calls"] == 3 and res[30]["median_ms"] > 0
+
+
+def test_roc_auc_plot_has_a_line_per_baseline(rollouts, tmp_path):
+    rng = np.random.default_rng(0)
+    results = {}
+    for name, noise in (("a", 0.5), ("b", 2.0)):
+        res = BaselineResult(name, f"label {name}", (0, 1), rollouts=rollouts)
+        for seed in (0, 1):
+            res.predictions[seed] = {
+                r.rollout_id: r.failed + rng.normal(0, noise, r.T) for r in rollouts
+            }
+        results[name] = res
+    rep = BaselineReport(results, (10, 30, 60), {})
+    method = {"label": "VLA-Scope", "steps": [10, 30, 60], "roc_auc": [0.6, None, 0.8]}
+    ax = plot_roc_auc_against_step(rep, method=method)
+    assert [line.get_label() for line in ax.get_lines()][:3] == ["VLA-Scope", "label a", "label b"]
+    np.testing.assert_allclose(
+        ax.get_lines()[1].get_ydata(), [results["a"].roc_auc_at(k)["mean"] for k in (10, 30, 60)]
+    )
+    assert np.isnan(ax.get_lines()[0].get_ydata()[1])  # undefined: a gap, not a number
+    path = tmp_path / "roc.png"
+    ax.figure.savefig(path)
+    assert path.stat().st_size > 1000

@@ -97,7 +97,9 @@ class ActProbe(NeuralBaseline):
         epochs: length of the cosine schedule and the training budget.
         train_epochs: stop after this many epochs of that schedule (the selection
             protocol's refit uses the early-stopping epoch); None trains all ``epochs``.
-        patience: early-stopping patience in epochs (used only with validation data).
+        patience: early-stopping patience in epochs (used only with validation data); the
+            authors' description gives none, 50 is this implementation's choice (an eighth
+            of the 400-epoch schedule).
         seed: seeds the weight initialisation, the dropout masks and the batch order.
         progress: show a tqdm bar over epochs.
 

@@ -410,7 +410,7 @@ def _action_source_for(spec: BaselineSpec, pool: Sequence[Rollout]) -> BaselineS
     warnings.warn(
         f"{spec.label}: {missing} of {len(pool)} rollouts have no recorded env actions "
         "(Rollout.actions); it reads the decoded commands instead (action_source='commands')",
-        stacklevel=3,
+        stacklevel=4,
     )
     return dataclasses.replace(spec, fixed={**(spec.fixed or {}), "action_source": "commands"})
 

@@ -37,7 +37,9 @@ class _SafeBaseline(NeuralBaseline):
     (``n / (n_class + 1)``), and divided by ``B``; plus ``lam`` times the sum of squared
     non-bias parameters. Adam with a constant learning rate, ``epochs`` full passes,
     batch 512, no early stopping (SAFE's defaults). ``lr=None`` takes the variant's SAFE
-    default (``default_lr``).
+    default (``default_lr``). Training holds the representations as one padded float32
+    tensor, ``N x T_max x d_h x 4`` bytes (1.4 GB for 400 rollouts of 220 steps at
+    ``d_h = 4096``).
     """
 
     default_lr: float = 1e-3

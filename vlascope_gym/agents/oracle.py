@@ -25,7 +25,8 @@ _GRASP_DEPTH = 0.010
 _CLEARANCE = 0.07  # hand height above the rim while approaching
 _CARRY_Z = 1.18  # lowest carrying height (world z) of the grip site
 _PRESS = 0.004  # lower the bowl this far into its goal's top before opening
-_REACH = 0.70  # beyond this horizontal distance from the base the Panda's tracking degrades
+_REACH = 0.72  # beyond this horizontal distance from the base the Panda's tracking degrades
+_MIN_CLEARANCE = 0.005  # between the open hand and any other object at the grasp
 
 # The open Panda hand in the grip site's frame (x: the fingers' closing axis, z: up here):
 # rectangles (x_lo, x_hi, y_lo, y_hi) and the height of their lowest point above the site.
@@ -52,9 +53,10 @@ class OracleAgent:
     The grasp: one finger inside the bowl, one outside, around the rim's vertical lip. On its
     first action the oracle chooses the hand's yaw and the side of the rim to grasp: among
     candidate yaws (multiples of 22.5 degrees from the start) and both sides, those whose open
-    hand, lowered to the grasp, keeps 1 cm from every other object's collision shapes; of those,
-    the one needing the least turn, unless the hand would then be beyond comfortable reach
-    when the bowl is over the goal. Motion is a proportional controller on the grip site's
+    hand, lowered to the grasp, keeps 5 mm from every other object's collision shapes; of those,
+    the one needing the least turn, unless it puts the hand beyond comfortable reach (the
+    plate and some bowls sit near the edge of the Panda's workspace) at the grasp or when the
+    bowl is over the goal. Motion is a proportional controller on the grip site's
     position with gain ``gain`` (a full-scale OSC delta moves the hand only about 1.3 cm per
     step, so a unit gain would not finish in time) and on its orientation.
 
@@ -208,9 +210,11 @@ class OracleAgent:
             for side in (1, -1):
                 grasp = bowl_pos[:2] + side * self._rim_radius() * jaw
                 clearance = _hand_clearance(grasp, jaw, grasp_z, obstacles)
-                reach = np.linalg.norm(goal_pos[:2] + (grasp - bowl_pos[:2]) - base)
-                cost = abs(yaw) + 20.0 * max(0.0, reach - _REACH)
-                key = (clearance < 0.01, cost)
+                reach_pick = np.linalg.norm(grasp - base)
+                reach_place = np.linalg.norm(goal_pos[:2] + (grasp - bowl_pos[:2]) - base)
+                beyond = max(0.0, reach_pick - _REACH) + max(0.0, reach_place - _REACH)
+                cost = 0.5 * abs(yaw) + 20.0 * beyond
+                key = (clearance < _MIN_CLEARANCE, cost)
                 if best is None or key < best[0]:
                     best = (key, yaw, jaw, side)
         _, yaw, self._jaw, self._side = best

@@ -84,9 +84,10 @@ DISTRACTORS: Mapping[str, type] = {
 }
 """robosuite's own objects that layout shifts can bring onto the table."""
 
-# Where distractors wait: on the floor under the table top, hidden from the cameras by the
-# table and out of the robot's reach. A parked object rests on the floor, so it costs the
-# physics a few floor contacts per step (measured in benchmarks/env_speed.py).
+# Where distractors wait: under the table top, hidden from the cameras by the table and out
+# of the robot's reach. A parked distractor collides with nothing and its weight is
+# compensated, so it hangs still and adds no contacts: resting on the floor, the six cost the
+# solver about 40 contacts per step.
 _PARKING = [(-0.3, -0.35), (-0.3, 0.35), (0.0, -0.35), (0.0, 0.35), (0.3, -0.35), (0.3, 0.35)]
 
 
@@ -126,7 +127,8 @@ class LiberoSpatialScene(ManipulationEnv):
     Args:
         task: the task whose objects are built (all tasks share the same objects).
         distractors: names from :data:`DISTRACTORS` to build into the model, parked under the
-            table until a layout shift moves them.
+            table (no collisions, weight compensated) at every reset until
+            :meth:`set_object_pose` brings one into the scene.
         camera_size: the offscreen render size, or ``None`` for no offscreen renderer.
     """
 
@@ -139,6 +141,7 @@ class LiberoSpatialScene(ManipulationEnv):
     ):
         self.task = task
         self.distractor_names = tuple(distractors)
+        self._distractor_collision = None
         self.table_offset = np.array(TABLE_OFFSET)
         super().__init__(
             robots="Panda",
@@ -252,6 +255,9 @@ class LiberoSpatialScene(ManipulationEnv):
             obj.get_obj().set("quat", array_to_string(yaw_quat(yaw)))
         for (x, y), obj in zip(_PARKING, self.distractors.values(), strict=False):
             obj.get_obj().set("pos", array_to_string([x, y, -obj.bottom_offset[2] + 0.001]))
+            # Compiled with gravity compensation (MuJoCo only applies it to bodies that had it
+            # at compile time); parking turns it on, placing turns it off.
+            obj.get_obj().set("gravcomp", "1")
 
         self.model = ManipulationTask(
             mujoco_arena=arena,
@@ -282,6 +288,16 @@ class LiberoSpatialScene(ManipulationEnv):
             name: {model.geom_name2id(g) for g in obj.contact_geoms}
             for name, obj in {**self.objects, **self.distractors}.items()
         }
+        # robosuite calls this at every reset; the collision flags are recorded from the fresh
+        # model only (later, parking has zeroed them).
+        if getattr(self, "_distractor_collision", None) is None:
+            self._distractor_collision = {
+                name: {
+                    gid: (int(model.geom_contype[gid]), int(model.geom_conaffinity[gid]))
+                    for gid in self.geom_ids[name]
+                }
+                for name in self.distractors
+            }
         cabinet = self.objects["wooden_cabinet"]
         drawer_joint = model.joint_name2id(cabinet.naming_prefix + "drawer_slide")
         self.drawer_qpos_addr = model.jnt_qposadr[drawer_joint]
@@ -296,7 +312,30 @@ class LiberoSpatialScene(ManipulationEnv):
             observable.set_active(False)
         return observables
 
+    def _reset_internal(self):
+        super()._reset_internal()
+        self.park_distractors()
+
     # ------------------------------------------------------------- placement
+    def park_distractors(self) -> None:
+        """Send every distractor back under the table, without collisions or weight."""
+        model = self.sim.model
+        for name in self.distractors:
+            for gid in self.geom_ids[name]:
+                model.geom_contype[gid] = 0
+                model.geom_conaffinity[gid] = 0
+            model.body_gravcomp[self.body_ids[name]] = 1.0
+            qpos_addr, dof_addr = self.free_joint_addrs[name]
+            jid = model.joint_name2id(self.distractors[name].joints[0])
+            self.sim.data.qpos[qpos_addr : qpos_addr + 7] = model.qpos0[
+                model.jnt_qposadr[jid] : model.jnt_qposadr[jid] + 7
+            ]
+            self.sim.data.qvel[dof_addr : dof_addr + 6] = 0.0
+
+    def is_parked(self, name: str) -> bool:
+        """Whether a distractor is parked (out of the scene) rather than placed."""
+        return name in self.distractors and self.sim.model.body_gravcomp[self.body_ids[name]] > 0
+
     def set_fixture_pose(self, name: str, pos: Sequence[float], yaw: float) -> None:
         """Move a fixed object (``"wooden_cabinet"``, ``"flat_stove"``): its world position
         (body origin, the bounding-box centre) and yaw. Takes effect at the next forward."""
@@ -313,6 +352,12 @@ class LiberoSpatialScene(ManipulationEnv):
             raise ValueError(
                 f"{name!r} has no free joint; objects with one are {sorted(self.free_joint_addrs)}"
             )
+        if name in self.distractors:  # bring it into the scene: collisions and weight back
+            model = self.sim.model
+            for gid, (contype, conaffinity) in self._distractor_collision[name].items():
+                model.geom_contype[gid] = contype
+                model.geom_conaffinity[gid] = conaffinity
+            model.body_gravcomp[self.body_ids[name]] = 0.0
         qpos_addr, dof_addr = self.free_joint_addrs[name]
         quat = np.asarray(quat, dtype=float)
         self.sim.data.qpos[qpos_addr : qpos_addr + 7] = np.concatenate(

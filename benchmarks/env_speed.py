@@ -1,0 +1,81 @@
+"""Steps per second of the built-in LIBERO-Spatial scene: rendering off, 128 px and 256 px.
+
+Each configuration is one env (task ``--task``) stepped with zero actions from a fixed initial
+state: ``--steps`` steps per run, ``--repeats`` runs, configurations interleaved run by run so
+that a busy machine slows them alike. Reported: the median steps/s of each and its ratio to
+the rendering-off configuration with distractors (the baseline, measured in the same run).
+The distractor rows give the cost of keeping robosuite's six objects parked in the model.
+
+    python benchmarks/env_speed.py [--task 0] [--steps 60] [--repeats 5] [--json F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import vlascope_gym  # noqa: F401  (registers the env id)
+
+CONFIGS = {
+    "rendering off": {"camera_size": None},
+    "rendering off, no distractors": {"camera_size": None, "distractors": ()},
+    "128 px": {"camera_size": 128},
+    "256 px": {"camera_size": 256},
+    "256 px + wrist": {"camera_size": 256, "wrist_image": True},
+}
+BASELINE = "rendering off"
+
+
+def _run(env, steps: int) -> float:
+    env.reset(seed=0, options={"init_state_id": 0})
+    action = np.zeros(7)
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.step(action)
+    return steps / (time.perf_counter() - start)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        parser.error("--steps and --repeats must be at least 1")
+
+    envs = {
+        name: gym.make("vlascope/LiberoSpatial-v0", task_id=args.task, max_steps=10**6, **kw)
+        for name, kw in CONFIGS.items()
+    }
+    rates: dict[str, list[float]] = {name: [] for name in CONFIGS}
+    for _ in tqdm(range(args.repeats), desc="runs", unit="run"):
+        for name, env in envs.items():
+            rates[name].append(_run(env, args.steps))
+    for env in envs.values():
+        env.close()
+
+    base = statistics.median(rates[BASELINE])
+    rows = []
+    print(f"\n| configuration | steps/s (median of {args.repeats}) | ms/step | ratio to baseline |")
+    print("|---|---:|---:|---:|")
+    for name in CONFIGS:
+        median = statistics.median(rates[name])
+        rows.append({"config": name, "steps_per_s": median, "runs": rates[name]})
+        print(f"| {name} | {median:.1f} | {1000 / median:.1f} | {median / base:.2f} |")
+    print(f"\nbaseline: {BASELINE}; task {args.task}; {args.steps} steps per run")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"task": args.task, "steps": args.steps, "rows": rows}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

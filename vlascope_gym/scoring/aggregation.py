@@ -212,14 +212,15 @@ class Aggregation:
 
     def of(self, X: np.ndarray) -> np.ndarray:
         """The aggregate at the last row of ``X`` only, computed directly from its rows."""
-        X = np.asarray(X, dtype=np.float64)
+        X = np.asarray(X)
         if self.kind == "cumulative":
-            return X.mean(axis=0)
+            return X.mean(axis=0, dtype=np.float64)
         if self.kind == "current":
-            return X[-1].copy()
+            return X[-1].astype(np.float64)
         if self.kind == "window":
-            return X[-self.window :].mean(axis=0)
-        e = X[0].copy()
+            return X[-self.window :].mean(axis=0, dtype=np.float64)
+        X = X.astype(np.float64)  # a float32 row times a Python float stays float32
+        e = X[0]
         for x in X[1:]:
             e = self.ema_alpha * x + (1.0 - self.ema_alpha) * e
         return e

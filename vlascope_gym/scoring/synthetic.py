@@ -8,11 +8,15 @@ seed (``SeedSequence(seed, spawn_key=(1, i))``), so a paper-scale set (1,900 rol
 
 The generative model, chosen so that each stage has something real to learn:
 
-* ``z0``: image half = task base + ``level`` times a direction of the shift type (a
-  component shared by every shift, which a linear detector can find, plus one of its
-  own); text half = task instruction embedding, shifted along a language direction for
-  ``"language"``. Light is correlated with background and layout with robot, so types
-  can be confused. Unit Gaussian noise per dimension.
+* ``z0``: each half is a fixed random embedding of a low-dimensional latent
+  (``r = clip(d_model / 4, 4, 32)``) plus noise of 0.5 per dimension, as pooled token
+  embeddings lie near a low-dimensional subspace (with independent noise in every one of
+  4,096 dimensions no linear detector generalises from 1,900 examples). Image latent =
+  task base (spread 0.25) + noise (0.5) + ``level * shift_strength`` times a unit
+  direction of the shift type: 0.7 of a direction all shifts share, which a linear
+  detector can find, plus one of its own. Text latent = task instruction + noise, moved
+  along a language direction for ``"language"``. Light is correlated with background and
+  layout with robot, so types can be confused.
 * outcome: a latent execution quality ``q ~ N(0, 1)``; the rollout fails when
   ``q + bias(category) + 0.15 (level - 3) + 0.6 eps > 0``; the biases give failure rates
   from about 27 % (layout) to 77 % (camera), as in the paper. Failures run the whole
@@ -21,8 +25,11 @@ The generative model, chosen so that each stage has something real to learn:
   translation jitter and gripper toggling, growing over the first 27 % of the budget
   (60 of 220 steps).
 * representations: task base + type shift + progress drift + ``q`` along a fixed
-  failure direction (ramping up over 36 % of the budget) + unit noise, so the cumulative mean
-  sharpens the signal as the rollout proceeds.
+  failure direction (ramping up over 36 % of the budget) + unit noise, so the cumulative
+  mean sharpens the signal as the rollout proceeds.
+
+With these settings a leave-one-task-out fit of the paper's method at the paper's scale
+gets OOD ROC-AUC near 0.8-0.9 and step-60 risk ROC-AUC near 0.85.
 """
 
 from __future__ import annotations
@@ -46,6 +53,9 @@ FAILURE_RATES = {
     "robot": 0.6,
 }
 _NOISE_EPS = 0.6
+_TASK_SPREAD = 0.25  # spread of the tasks' image latents
+_LATENT_NOISE = 0.5  # per-rollout noise of the image latent
+_COMMON = 0.7  # weight of the direction all shifts share
 _CORRELATED = {"light": "background", "layout": "robot"}
 
 
@@ -94,16 +104,23 @@ class SyntheticRollouts(Sequence):
         self._per_task = self.n_id + self.n_ood * len(SHIFT_TYPES)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(0,)))
         D, H = self.d_model, self.d_h
-        self._task_image = rng.standard_normal((self.n_tasks, D)) * 0.5
-        self._task_text = rng.standard_normal((self.n_tasks, D))
-        self._task_rep = rng.standard_normal((self.n_tasks, H)) * 0.5
-        self._task_heading = rng.uniform(-np.pi, np.pi, self.n_tasks)
-        common = _unit(rng, D)
-        img = {t: _unit(rng, D) for t in SHIFT_TYPES}
+        # z0 lives near a low-dimensional subspace, as pooled token embeddings do: each half
+        # is a fixed random embedding E (D x r) of an r-dimensional latent, plus noise
+        r = self.latent_dim = max(4, min(32, D // 4))
+        self._embed_image = rng.standard_normal((D, r)) / np.sqrt(r)
+        self._embed_text = rng.standard_normal((D, r)) / np.sqrt(r)
+        self._task_image = rng.standard_normal((self.n_tasks, r)) * _TASK_SPREAD
+        self._task_text = rng.standard_normal((self.n_tasks, r))
+        common = _unit(rng, r)
+        img = {t: _unit(rng, r) for t in SHIFT_TYPES}
         for t, other in _CORRELATED.items():
             img[t] = 0.6 * img[other] + 0.8 * img[t]
-        self._type_image = {t: 0.6 * common + 0.8 * v for t, v in img.items()}
-        self._language_text = _unit(rng, D)
+        self._type_image = {
+            t: _COMMON * common + np.sqrt(1 - _COMMON**2) * v for t, v in img.items()
+        }
+        self._language_text = _unit(rng, r)
+        self._task_rep = rng.standard_normal((self.n_tasks, H)) * 0.5
+        self._task_heading = rng.uniform(-np.pi, np.pi, self.n_tasks)
         self._type_rep = {t: _unit(rng, H) for t in SHIFT_TYPES}
         self._progress_dir = _unit(rng, H)
         self._fail_dir = _unit(rng, H)
@@ -144,12 +161,15 @@ class SyntheticRollouts(Sequence):
             frac = 0.5 + 0.09 * rng.standard_normal() + 0.05 * q
             T = int(np.clip(round(self.budget * frac), int(0.2 * self.budget), self.budget - 1))
         a = self.shift_strength * level if ood else 0.0
-        z_img = self._task_image[task] + rng.standard_normal(self.d_model)
-        z_txt = self._task_text[task] + rng.standard_normal(self.d_model)
+        r = self.latent_dim
+        img = self._task_image[task] + _LATENT_NOISE * rng.standard_normal(r)
+        txt = self._task_text[task] + 0.5 * rng.standard_normal(r)
         if ood:
-            z_img = z_img + a * self._type_image[category]
+            img = img + a * self._type_image[category]
             if category == "language":
-                z_txt = z_txt + 1.5 * a * self._language_text
+                txt = txt + 1.5 * a * self._language_text
+        z_img = self._embed_image @ img + 0.5 * rng.standard_normal(self.d_model)
+        z_txt = self._embed_text @ txt + 0.5 * rng.standard_normal(self.d_model)
         commands = self._commands(rng, task, q, T)
         reps = self._representations(rng, task, category, a, q, T)
         return Rollout(

@@ -211,8 +211,14 @@ class VLAScope(BaseEstimator):
         at least two tasks (for the inner leave-one-task-out of ``training_types =
         "predicted"``) and both outcomes among the OOD rollouts that run past ``k_min``.
         """
+        start = time.perf_counter()
         prep = self.prepare(rollouts)
-        return self.fit_prepared(prep, np.arange(len(prep)))
+        read = time.perf_counter() - start
+        self.fit_prepared(prep, np.arange(len(prep)))
+        # fit_seconds covers the whole fit here, the first pass over the rollouts included
+        self.training_summary_["read_seconds"] = round(read, 3)
+        self.training_summary_["fit_seconds"] = round(time.perf_counter() - start, 3)
+        return self
 
     def fit_prepared(self, prep: PreparedRollouts, indices) -> VLAScope:
         """Fit on the rollouts ``indices`` of a :meth:`prepare`-d collection."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -105,6 +107,7 @@ def test_layout_moves_objects_and_adds_distractors_without_contact(shifted, base
     assert np.linalg.norm(offsets, axis=1).max() <= 0.01 * level + 1e-9
     lo, hi = LAYOUT_LEVELS[level].distractors
     assert lo <= len(p["distractors"]) <= hi
+    assert p["attempts"] >= 1
     for d in p["distractors"]:
         pos, _ = base.object_pose(d["name"])
         assert pos[2] > base.table_offset[2]  # on the table, not parked under it
@@ -133,6 +136,7 @@ def test_same_seed_same_shift_other_seed_other_shift(shifted, shift):
     wrapper = shifted(shift, 3)
     obs_a, info_a = wrapper.reset(seed=5, options={"init_state_id": 2})
     params_a = info_a["shift"]["params"]
+    assert json.loads(json.dumps(info_a["shift"])) == info_a["shift"]  # stores take it as is
     obs_b, info_b = wrapper.reset(seed=5, options={"init_state_id": 2})
     assert info_b["shift"]["params"] == params_a
     for key in obs_a:

@@ -188,13 +188,15 @@ class LayoutShift(SceneShiftWrapper):
 
     def __init__(self, env: gym.Env, level: int):
         super().__init__(env, level, _LayoutHook(level))
+        self._attempt = 1
 
     def draw(self, rng: np.random.Generator) -> dict[str, Any]:
-        return {"max_offset_m": LAYOUT_LEVELS[self.level].max_offset_m}
+        return {"max_offset_m": LAYOUT_LEVELS[self.level].max_offset_m, "attempts": self._attempt}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = dict(options or {})
         for attempt in range(1, MAX_ATTEMPTS + 1):
+            self._attempt = attempt
             try:
                 obs, info = super().reset(seed=seed, options=options)
             except LayoutCollision:
@@ -203,7 +205,6 @@ class LayoutShift(SceneShiftWrapper):
                 seed = None
                 options.setdefault("init_state_id", self.env.unwrapped.init_state_id)
                 continue
-            self.shift_params["attempts"] = attempt
             return obs, info
         raise RuntimeError(
             f"LayoutShift level {self.level}: no collision-free layout in {MAX_ATTEMPTS} draws"

@@ -28,8 +28,10 @@ The generative model, chosen so that each stage has something real to learn:
   failure direction (ramping up over 36 % of the budget) + unit noise, so the cumulative
   mean sharpens the signal as the rollout proceeds.
 
-With these settings a leave-one-task-out fit of the paper's method at the paper's scale
-gets OOD ROC-AUC near 0.8-0.9 and step-60 risk ROC-AUC near 0.85.
+With these settings, fitting the paper's method at ``d_model = d_h = 4096`` on tasks 1-9
+(20 in-distribution and 8 per shift type each) and scoring held-out task 0 gave OOD
+ROC-AUC 0.92 (TPR 0.93, FPR 0.40 at the 0.5 gate), type accuracy 0.93 and risk ROC-AUC
+0.63 / 0.77 / 0.86 at steps 10 / 30 / 60 (the paper: 0.945; 91 %; 0.685 / 0.768 / 0.850).
 """
 
 from __future__ import annotations

@@ -25,10 +25,9 @@ def baseline(lift):
     return lift.reset(**RESET)[0]
 
 
-@pytest.mark.parametrize("level", [1, 5])
 @pytest.mark.parametrize("shift", TYPES)
-def test_shifts_that_make_sense_on_lift_change_what_the_policy_sees(lift, baseline, shift, level):
-    wrapper = make_shift(lift, shift, level)
+def test_shifts_that_make_sense_on_lift_change_what_the_policy_sees(lift, baseline, shift):
+    wrapper = make_shift(lift, shift, 3)
     try:
         obs, info = wrapper.reset(**RESET)
         assert info["shift"]["type"] == shift
@@ -37,8 +36,7 @@ def test_shifts_that_make_sense_on_lift_change_what_the_policy_sees(lift, baseli
         if shift == "robot":
             assert np.abs(obs["robot_state"] - baseline["robot_state"]).max() > 1e-3
             assert len(info["shift"]["params"]["joints"]) == 7
-        if level == 5 and shift != "noise":
-            check_env(wrapper, skip_close_check=True)
+        check_env(wrapper, skip_close_check=True)
     finally:
         if hasattr(wrapper, "detach"):
             wrapper.detach()

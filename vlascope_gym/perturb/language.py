@@ -41,15 +41,16 @@ def choose_rewrite(
 
 
 class LanguageShift(ShiftWrapper):
-    """Rewrites ``obs["instruction"]`` (and ``info["instruction"]``) at every reset.
+    """Rewrites ``obs["instruction"]``, the instruction the policy reads, at every reset.
 
     The rewrite comes from a deterministic engine (:mod:`vlascope_gym.perturb.rewrite`) in
     LIBERO-Plus's four kinds (synonyms, functional descriptions, added context, polite or
     indirect requests); it keeps the task: the same target bowl, the same goal. The level
     is how far the wording departs from the original (word-level similarity bands, see
-    :data:`vlascope_gym.perturb.levels.LANGUAGE_LEVELS`). ``info["original_instruction"]``
-    keeps LIBERO's wording. Nothing else changes: images, state and rewards are the inner
-    env's.
+    :data:`vlascope_gym.perturb.levels.LANGUAGE_LEVELS`). ``info["instruction"]`` and
+    ``info["original_instruction"]`` keep the env's own wording (the task's), and
+    ``info["shift"]["params"]`` holds both. Nothing else changes: images, state and rewards
+    are the inner env's.
 
     Args:
         env: an env with a Dict observation holding a Text ``"instruction"``.
@@ -115,7 +116,6 @@ class LanguageShift(ShiftWrapper):
 
     def _retell(self, info: dict[str, Any]) -> dict[str, Any]:
         info["original_instruction"] = self._original
-        info["instruction"] = self._rewrite.text
         return info
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

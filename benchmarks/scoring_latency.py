@@ -12,7 +12,10 @@ setting):
 - ``pipeline``: the same through the whole fitted ``Pipeline`` in one ``predict_proba``
   (:meth:`VLAScope.recompute_risk`; scikit-learn's per-call validation makes it slower);
 - ``onnx``: the same recomputation fed to ``risk.onnx`` through onnxruntime;
-- ``session``: :meth:`RiskSession.update` for step ``k`` after ``k - 1`` untimed updates.
+- ``session``: :meth:`RiskSession.update` for step ``k`` after ``k - 1`` untimed updates;
+  the timed step's command and float32 representation are fresh copies, as a policy's
+  output would be (replaying rows of a stored 220-step rollout would otherwise make the
+  timed row cold in cache at late steps only, which is not what a live rollout sees).
 
 Ratios are ``paper / session``.
 
@@ -90,8 +93,10 @@ def _time_session(model, case, ood_type: str, k: int, repeats: int, warmup: int)
         session = model.session(ood_type)
         for j in range(k - 1):
             session.update(commands[j], reps[j])
+        # the policy has just produced this step's command and (float32) representation
+        command, h = commands[k - 1].copy(), reps[k - 1].copy()
         t0 = time.perf_counter_ns()
-        session.update(commands[k - 1], reps[k - 1])
+        session.update(command, h)
         if i >= warmup:
             out.append(time.perf_counter_ns() - t0)
     return out

@@ -12,7 +12,9 @@ A bundle is a directory with
   ``allow_pickle=False``) for the O(1) streaming session, which cannot afford an ONNX
   call per step; :func:`vlascope_gym.scoring.load` checks them against ``risk.onnx``;
 * ``manifest.json``: format version, dimensions, type order, feature order, ``k_min``,
-  parameters, training summary, free-form ``metadata`` and each file's sha256.
+  parameters, training summary, free-form ``metadata``, each file's sha256 and, when one
+  was calibrated (``vlascope train``), the alarm under ``"alarm"`` (see
+  :meth:`vlascope_gym.scoring.conformal.ConformalThreshold.to_manifest`).
 
 The graphs are converted by skl2onnx in double precision (single precision cannot hold
 the 1e-5 parity with scikit-learn over 4,096-dimensional dot products) and pass
@@ -152,7 +154,7 @@ def _json_value(v):
     return v
 
 
-def build_manifest(model, metadata: dict | None = None) -> dict:
+def build_manifest(model, metadata: dict | None = None, alarm: dict | None = None) -> dict:
     """The manifest of a fitted model's bundle, without the ``files`` entry."""
     from vlascope_gym import __version__ as version
 
@@ -179,6 +181,7 @@ def build_manifest(model, metadata: dict | None = None) -> dict:
         "params": {k: _json_value(v) for k, v in model.get_params().items()},
         "training_summary": model.training_summary_,
         "metadata": dict(metadata or {}),
+        **({"alarm": dict(alarm)} if alarm is not None else {}),
     }
 
 
@@ -190,7 +193,9 @@ def sha256_of(path: Path) -> str:
     return digest.hexdigest()
 
 
-def export_bundle(model, path: str | Path, *, metadata: dict | None = None) -> Path:
+def export_bundle(
+    model, path: str | Path, *, metadata: dict | None = None, alarm: dict | None = None
+) -> Path:
     """Write ``model``'s bundle into directory ``path`` (created if needed) and return it.
 
     Files are written into a temporary sibling directory first and moved in afterwards,
@@ -198,12 +203,14 @@ def export_bundle(model, path: str | Path, *, metadata: dict | None = None) -> P
 
     Args:
         metadata: JSON-serialisable extra fields, stored under ``manifest["metadata"]``
-            (e.g. an alarm threshold chosen by an evaluation).
+            (e.g. where the training data came from).
+        alarm: the calibrated alarm, stored as ``manifest["alarm"]`` (read by
+            ``RiskMonitorWrapper(alarm="conformal")``).
     """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"bundle path {path} exists and is not a directory")
-    manifest = build_manifest(model, metadata)
+    manifest = build_manifest(model, metadata, alarm)
     try:
         json.dumps(manifest)
     except TypeError as err:

@@ -7,10 +7,12 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Iterable
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 from sklearn.base import BaseEstimator
+from sklearn.compose import ColumnTransformer
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.pipeline import Pipeline
 from tqdm.auto import tqdm
@@ -40,6 +42,30 @@ from vlascope_gym.scoring.session import RiskSession
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 TRAINING_TYPES = ("predicted", "true")
+
+
+@contextmanager
+def convergence_log(where: str = "VLAScope.fit"):
+    """Collect scikit-learn ConvergenceWarnings inside the block into the yielded list (one
+    line each, deduplicated), re-raise them as one warning, pass other warnings through."""
+    caught: list[str] = []
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always", ConvergenceWarning)
+        yield caught
+    caught.extend(
+        sorted(
+            {str(x.message).split(".")[0] for x in w if issubclass(x.category, ConvergenceWarning)}
+        )
+    )
+    for x in w:
+        if not issubclass(x.category, ConvergenceWarning):
+            warnings.warn_explicit(x.message, x.category, x.filename, x.lineno)
+    if caught:
+        warnings.warn(
+            f"{where}: {'; '.join(caught)} (also in training_summary_['warnings'])",
+            ConvergenceWarning,
+            stacklevel=4,
+        )
 
 
 class VLAScope(BaseEstimator):
@@ -199,7 +225,7 @@ class VLAScope(BaseEstimator):
         return PreparedRollouts.build(
             rollouts,
             k_min=self.k_min,
-            aggregation=self._aggregation if self._uses_representation else None,
+            aggregations=(self._aggregation,) if self._uses_representation else (),
             n_pca_prefixes=self.n_pca_prefixes,
             progress=self.verbose,
         )
@@ -225,6 +251,23 @@ class VLAScope(BaseEstimator):
         self._check_params()
         start = time.perf_counter()
         idx = np.asarray(indices, dtype=np.int64)
+        with convergence_log() as caught:
+            ood, train_types = self._fit_characterizer(prep, idx)
+            n_prefixes = self._fit_risk(prep, ood, train_types)
+        self._finish_fit(prep, idx, ood, n_prefixes, caught, start)
+        return self
+
+    # The stages of fit_prepared, also run one by one by cross-validation, which shares
+    # the characterizer between model variants and projects representations in bulk.
+
+    def _fit_characterizer(
+        self, prep: PreparedRollouts, idx: np.ndarray, inner_cache: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Module 1 and the training-side types; returns the OOD indices and their types.
+
+        ``inner_cache`` (a dict owned by the caller) keeps the inner type classifiers by
+        training set, so that folds whose inner splits coincide fit each one once.
+        """
         d_model = prep.z0_dim // 2
         is_ood = prep.is_ood[idx]
         if is_ood.all() or not is_ood.any():
@@ -240,42 +283,29 @@ class VLAScope(BaseEstimator):
                 "the type classifier needs OOD rollouts of at least two shift types; "
                 f"got only {SHIFT_TYPES[true_types[0]]!r}"
             )
-        with warnings.catch_warnings(record=True) as w:
-            warnings.simplefilter("always", ConvergenceWarning)
-            self.ood_classifier_ = make_binary_classifier(
-                d_model,
-                parts=self.ood_inputs,
-                text_weight=self.text_weight,
-                C=self.ood_C,
-                tol=self.tol,
-                max_iter=self.ood_max_iter,
-                random_state=self.random_state,
-            ).fit(prep.z0[idx], is_ood.astype(np.int64))
-            self.type_classifier_ = self._type_classifier(d_model).fit(prep.z0[ood], true_types)
-            train_types = self._training_types(prep, ood, true_types)
-            self.training_types_ = {
-                prep.ids[i]: SHIFT_TYPES[t] for i, t in zip(ood, train_types, strict=True)
-            }
-            n_prefixes = self._fit_risk(prep, ood, train_types)
-        caught = sorted(
-            {str(x.message).split(".")[0] for x in w if issubclass(x.category, ConvergenceWarning)}
-        )
-        for x in w:
-            if not issubclass(x.category, ConvergenceWarning):
-                warnings.warn_explicit(x.message, x.category, x.filename, x.lineno)
-        if caught:
-            warnings.warn(
-                f"VLAScope.fit: {'; '.join(caught)} (also in training_summary_['warnings'])",
-                ConvergenceWarning,
-                stacklevel=2,
-            )
-        self.d_model_ = d_model
-        self.z0_dim_ = prep.z0_dim
-        self.d_h_ = prep.d_h
-        self.training_summary_ = self._summary(prep, idx, ood, n_prefixes, caught, start)
-        return self
+        self.ood_classifier_ = make_binary_classifier(
+            d_model,
+            parts=self.ood_inputs,
+            text_weight=self.text_weight,
+            C=self.ood_C,
+            tol=self.tol,
+            max_iter=self.ood_max_iter,
+            random_state=self.random_state,
+        ).fit(prep.z0[idx], is_ood.astype(np.int64))
+        self.type_classifier_ = self._type_classifier(d_model).fit(prep.z0[ood], true_types)
+        train_types = self._training_types(prep, ood, true_types, inner_cache)
+        self.training_types_ = {
+            prep.ids[i]: SHIFT_TYPES[t] for i, t in zip(ood, train_types, strict=True)
+        }
+        return ood, train_types
 
-    def _training_types(self, prep: PreparedRollouts, ood: np.ndarray, true: np.ndarray):
+    def _training_types(
+        self,
+        prep: PreparedRollouts,
+        ood: np.ndarray,
+        true: np.ndarray,
+        cache: dict | None = None,
+    ):
         if self.training_types == "true":
             return true
         tasks = prep.tasks[ood]
@@ -295,14 +325,21 @@ class VLAScope(BaseEstimator):
                     f"inner fold without task {task}: its OOD rollouts have a single shift "
                     "type, the type classifier needs two"
                 )
-            clf = self._type_classifier(prep.z0_dim // 2).fit(prep.z0[ood[~held]], true[~held])
+            rows = ood[~held]
+            key = rows.tobytes()
+            clf = None if cache is None else cache.get(key)
+            if clf is None:
+                clf = self._type_classifier(prep.z0_dim // 2).fit(prep.z0[rows], true[~held])
+                if cache is not None:
+                    cache[key] = clf
             predicted[held] = type_probabilities(clf, prep.z0[ood[held]]).argmax(axis=1)
         return predicted
 
-    def _fit_risk(self, prep: PreparedRollouts, ood: np.ndarray, types: np.ndarray) -> int:
-        layout = RiskLayout.from_params(
-            self.features, self.action_groups, prep.d_h, self.n_components
-        )
+    def _risk_layout(self, d_h: int) -> RiskLayout:
+        return RiskLayout.from_params(self.features, self.action_groups, d_h, self.n_components)
+
+    def _risk_training_set(self, prep: PreparedRollouts, ood: np.ndarray, types: np.ndarray):
+        """The OOD training rollouts that run past ``k_min``, and their types."""
         eligible = prep.lengths[ood] > self.k_min
         elig, elig_types = ood[eligible], types[eligible]
         if len(elig) == 0:
@@ -312,10 +349,28 @@ class VLAScope(BaseEstimator):
                 "the risk predictor needs failed and successful OOD rollouts longer than "
                 f"k_min = {self.k_min}; all {len(elig)} have the same outcome"
             )
+        return elig, elig_types
+
+    def _fit_risk(
+        self,
+        prep: PreparedRollouts,
+        ood: np.ndarray,
+        types: np.ndarray,
+        projected: dict[int, np.ndarray] | None = None,
+    ) -> int:
+        elig, elig_types = self._risk_training_set(prep, ood, types)
+        ct, features = self._fit_representation(prep, elig, elig_types)
+        return self._fit_risk_classifier(prep, ct, features, elig, elig_types, projected)
+
+    def _fit_representation(self, prep, elig, elig_types) -> tuple[ColumnTransformer, RiskFeatures]:
+        """``S_h`` and the PCA on the prepared prefixes: the pipeline's fitted first stage
+        and the feature definition it implies."""
+        layout = self._risk_layout(prep.d_h)
         ct = layout.column_transformer(self.random_state)
         projection = None
         if layout.use_representation:
-            blocks = [prep.subset[i] for i in elig]
+            subset = prep.subset(self._aggregation)
+            blocks = [subset[i] for i in elig]
             X_sub = np.concatenate(blocks)
             if self.n_components > min(X_sub.shape[0], prep.d_h):
                 raise ValueError(
@@ -331,14 +386,32 @@ class VLAScope(BaseEstimator):
             )
         else:
             ct.fit(np.zeros((1, layout.input_dim)))
-        features = RiskFeatures(self.k_min, layout, self._aggregation, projection)
+        return ct, RiskFeatures(self.k_min, layout, self._aggregation, projection)
+
+    def _fit_risk_classifier(
+        self,
+        prep: PreparedRollouts,
+        ct: ColumnTransformer,
+        features: RiskFeatures,
+        elig: np.ndarray,
+        elig_types: np.ndarray,
+        projected: dict[int, np.ndarray] | None = None,
+    ) -> int:
+        """``S_x`` and the classifier on every prefix; ``projected`` maps a rollout index to
+        its :meth:`RiskFeatures.project_steps` when they were computed in bulk."""
+        use_rep = features.layout.use_representation
         X, y, w = [], [], []
         pairs = zip(elig, elig_types, strict=True)
         for i, t in tqdm(
             pairs, total=len(elig), desc="risk features", disable=not self.verbose, leave=False
         ):
-            H = prep.rollouts[i].representations if layout.use_representation else None
-            Xi = features.prefix_features(int(t), prep.actions[i], H)[:-1]
+            P = None
+            if use_rep:
+                if projected is not None:
+                    P = projected[i]
+                else:
+                    P = features.project_steps(prep.rollouts[i].representations, prep.lengths[i])
+            Xi = features.from_projected_steps(int(t), prep.actions[i], P)[:-1]
             X.append(Xi)
             y.append(np.full(len(Xi), int(prep.failed[i])))
             w.append(np.full(len(Xi), 1.0 / len(Xi)))
@@ -355,6 +428,12 @@ class VLAScope(BaseEstimator):
             self.risk_pipeline_, k_min=self.k_min, aggregation=self._aggregation
         )
         return sum(len(x) for x in X)
+
+    def _finish_fit(self, prep, idx, ood, n_prefixes, caught, start) -> None:
+        self.d_model_ = prep.z0_dim // 2
+        self.z0_dim_ = prep.z0_dim
+        self.d_h_ = prep.d_h
+        self.training_summary_ = self._summary(prep, idx, ood, n_prefixes, caught, start)
 
     def _summary(self, prep, idx, ood, n_prefixes, caught, start) -> dict:
         import sklearn
@@ -483,9 +562,11 @@ class VLAScope(BaseEstimator):
         self._check_fitted()
         return build_manifest(self)
 
-    def export(self, path: str | Path, *, metadata: dict | None = None) -> Path:
+    def export(
+        self, path: str | Path, *, metadata: dict | None = None, alarm: dict | None = None
+    ) -> Path:
         """Write the ONNX bundle (see :func:`vlascope_gym.scoring.export.export_bundle`)."""
         from vlascope_gym.scoring.export import export_bundle
 
         self._check_fitted()
-        return export_bundle(self, path, metadata=metadata)
+        return export_bundle(self, path, metadata=metadata, alarm=alarm)

@@ -35,9 +35,11 @@ class PreparedRollouts:
 
     Attributes:
         rollouts: the collection itself, for a later pass over the representations.
-        subset: for each OOD rollout with ``T > k_min`` (when the model uses the
-            representation), the raw risk-input rows ``[0 (type), s_k, aggregate_k]`` at
-            its :func:`~vlascope_gym.scoring.risk.pca_prefixes`; None otherwise.
+        subsets: per aggregation asked for, for each OOD rollout with ``T > k_min``, the
+            raw risk-input rows ``[0 (type), s_k, aggregate_k]`` at its
+            :func:`~vlascope_gym.scoring.risk.pca_prefixes`; None for the other rollouts.
+            Several aggregations are gathered in the same pass, so that model variants
+            cross-validated together read the collection once.
     """
 
     rollouts: Sequence[Rollout]
@@ -49,8 +51,10 @@ class PreparedRollouts:
     lengths: np.ndarray
     z0: np.ndarray
     actions: list[np.ndarray]
-    subset: list[np.ndarray | None]
+    subsets: dict[Aggregation, list[np.ndarray | None]]
     d_h: int
+    k_min: int
+    n_pca_prefixes: int
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -67,13 +71,23 @@ class PreparedRollouts:
     def z0_dim(self) -> int:
         return self.z0.shape[1]
 
+    def subset(self, aggregation: Aggregation) -> list[np.ndarray | None]:
+        """The PCA-fitting rows of each rollout under ``aggregation`` (see ``subsets``)."""
+        try:
+            return self.subsets[aggregation]
+        except KeyError:
+            raise ValueError(
+                f"these rollouts were prepared for aggregations {list(self.subsets)}, not "
+                f"{aggregation}; prepare them with the model that is fitted on them"
+            ) from None
+
     @classmethod
     def build(
         cls,
         rollouts: Iterable[Rollout],
         *,
         k_min: int,
-        aggregation: Aggregation | None,
+        aggregations: Iterable[Aggregation] = (),
         n_pca_prefixes: int,
         progress: bool = False,
     ) -> PreparedRollouts:
@@ -81,8 +95,8 @@ class PreparedRollouts:
 
         Args:
             k_min: the first scored step.
-            aggregation: the representation aggregation, or None when the model does not
-                use the representation (no aggregates are formed then).
+            aggregations: the representation aggregations to form PCA-fitting rows for;
+                empty when no model uses the representation.
             n_pca_prefixes: at most this many prefixes per OOD rollout for ``S_h``/PCA.
 
         Raises:
@@ -92,10 +106,11 @@ class PreparedRollouts:
         seq = as_sequence(rollouts)
         if len(seq) == 0:
             raise ValueError("no rollouts: pass a non-empty sequence of scoring.Rollout")
-        use_rep = aggregation is not None
+        aggregations = tuple(dict.fromkeys(aggregations))
         ids, tasks, cats, levels, success, lengths = [], [], [], [], [], []
         z0 = None
-        actions, subset = [], []
+        actions = []
+        subsets: dict[Aggregation, list] = {a: [] for a in aggregations}
         d_h = None
         for i in tqdm(range(len(seq)), desc="reading rollouts", disable=not progress):
             r = seq[i]
@@ -119,16 +134,19 @@ class PreparedRollouts:
             lengths.append(r.T)
             acts = action_feature_prefixes(r.commands)
             actions.append(acts)
-            rows = None
-            if use_rep and r.is_ood and r.T > k_min:
+            if aggregations and r.is_ood and r.T > k_min:
                 if not np.isfinite(r.representations).all():
                     raise ValueError(f"rollout {r.rollout_id}: representations must be finite")
                 steps = pca_prefixes(r.T, k_min, n_pca_prefixes)
-                rows = np.zeros((len(steps), HEAD_DIM + d_h))
-                rows[:, N_TYPES:HEAD_DIM] = acts[steps - 1]
                 H = np.asarray(r.representations[k_min - 1 : steps.max()], dtype=np.float64)
-                rows[:, HEAD_DIM:] = aggregation.prefixes(H)[steps - k_min]
-            subset.append(rows)
+                for aggregation, subset in subsets.items():
+                    rows = np.zeros((len(steps), HEAD_DIM + d_h))
+                    rows[:, N_TYPES:HEAD_DIM] = acts[steps - 1]
+                    rows[:, HEAD_DIM:] = aggregation.prefixes(H)[steps - k_min]
+                    subset.append(rows)
+            else:
+                for subset in subsets.values():
+                    subset.append(None)
         if len(set(ids)) != len(ids):
             dup = next(x for x in ids if ids.count(x) > 1)
             raise ValueError(f"rollout_id must be unique; {dup!r} appears more than once")
@@ -142,8 +160,10 @@ class PreparedRollouts:
             lengths=np.array(lengths, dtype=np.int64),
             z0=z0,
             actions=actions,
-            subset=subset,
+            subsets=subsets,
             d_h=int(d_h),
+            k_min=int(k_min),
+            n_pca_prefixes=int(n_pca_prefixes),
         )
 
 

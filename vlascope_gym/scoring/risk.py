@@ -216,10 +216,21 @@ class RiskFeatures:
             H: ``(T, d_h)`` representations; only read when the model uses them. Projected
                 step by step before aggregating (the aggregations are linear).
         """
+        P = self.project_steps(H, len(actions)) if self.layout.use_representation else None
+        return self.from_projected_steps(type_index, actions, P)
+
+    def project_steps(self, H, T: int) -> np.ndarray:
+        """``A h_i`` for each step ``i = k_min .. T``: ``(T - k_min + 1, n_components)``."""
+        return np.asarray(H[self.k_min - 1 : T], dtype=np.float64) @ self.projection.matrix.T
+
+    def from_projected_steps(
+        self, type_index: int | None, actions: np.ndarray, P: np.ndarray | None
+    ) -> np.ndarray:
+        """:meth:`prefix_features` from :meth:`project_steps` already computed (``P`` is
+        ignored, and may be None, when the model does not use the representation)."""
         T = len(actions)
         reps = None
         if self.layout.use_representation:
-            P = np.asarray(H[self.k_min - 1 : T], dtype=np.float64) @ self.projection.matrix.T
             reps = self.aggregation.prefixes(P) - self.projection.center
         return self.layout.model_features(type_index, actions[self.k_min - 1 : T], reps)
 

@@ -22,16 +22,19 @@ Metric definitions (the paper's, with the choices it leaves open):
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-from sklearn.base import clone
 from sklearn.metrics import mean_absolute_error
-from tqdm.auto import tqdm
 
 from vlascope_gym.scoring import metrics
+from vlascope_gym.scoring.crossfit import (
+    DEFAULT_MEMORY_BUDGET,
+    FoldFit,
+    check_shared_params,
+    cross_fit,
+)
 from vlascope_gym.scoring.model import VLAScope
 from vlascope_gym.scoring.prepared import PreparedRollouts
 from vlascope_gym.scoring.rollout import Rollout
@@ -257,38 +260,39 @@ def _json_params(model: VLAScope) -> dict:
     return out
 
 
-def _predict_fold(model, prep: PreparedRollouts, test: np.ndarray, score_id: bool):
-    k_min = model.k_min
-    params = model.risk_params_
-    scores = model.predict_ood(prep.z0[test])
-    probs = model.predict_type_proba(prep.z0[test])
-    out = []
-    for j, i in enumerate(test):
-        type_index = int(np.argmax(probs[j]))
-        T = int(prep.lengths[i])
-        risks = None
-        if prep.is_ood[i] or score_id:
-            risks = np.full(T, np.nan)
-            if T > k_min:
-                H = prep.rollouts[i].representations if params.layout.use_representation else None
-                X = params.features.prefix_features(type_index, prep.actions[i], H)
-                risks[k_min - 1 : T - 1] = model.predict_risk_features(X)[:-1]
-        out.append(
-            RolloutPrediction(
+def _predictions(prep: PreparedRollouts, fits: list[FoldFit]) -> list[RolloutPrediction]:
+    """The pooled held-out predictions, in the collection's order."""
+    out: list[RolloutPrediction | None] = [None] * len(prep)
+    for fit in fits:
+        threshold = fit.model.ood_threshold
+        for j, i in enumerate(fit.test):
+            score = float(fit.ood_scores[j])
+            out[i] = RolloutPrediction(
                 rollout_id=prep.ids[i],
                 task_id=int(prep.tasks[i]),
                 category=str(prep.categories[i]),
                 level=prep.levels[i],
                 success=bool(prep.success[i]),
-                T=T,
-                ood_score=float(scores[j]),
-                gate=bool(scores[j] > model.ood_threshold),
-                predicted_type=SHIFT_TYPES[type_index],
-                type_probs=probs[j],
-                risks=risks,
+                T=int(prep.lengths[i]),
+                ood_score=score,
+                gate=bool(score > threshold),
+                predicted_type=SHIFT_TYPES[int(np.argmax(fit.type_probs[j]))],
+                type_probs=fit.type_probs[j],
+                risks=fit.risks[j],
             )
-        )
     return out
+
+
+def _check_report_steps(k_min: int, checkpoints, progress_fractions, gated_step):
+    checkpoints = tuple(int(k) for k in checkpoints)
+    fractions = tuple(float(f) for f in progress_fractions)
+    for k in (*checkpoints, gated_step):
+        if k < k_min:
+            raise ValueError(f"checkpoint steps must be >= k_min = {k_min}, got {k}")
+    for f in fractions:
+        if not 0.0 < f <= 1.0:
+            raise ValueError(f"progress fractions must be in (0, 1], got {f}")
+    return checkpoints, fractions
 
 
 def cross_validate(
@@ -306,58 +310,114 @@ def cross_validate(
 
     Args:
         rollouts: the collection (a Sequence is read lazily: once up front, then the
-            representations once per fold).
+            representations once more, in as few passes as the memory budget allows).
         model: an unfitted template; each fold fits a ``clone`` of it.
         checkpoints: the steps ``to_dict`` reports (``risk_at`` accepts any step).
         progress_fractions: the progress checkpoints ``to_dict`` reports.
         gated_step: the step of the gate-admitted-only ROC-AUC.
         score_id: also compute per-step risks for in-distribution rollouts.
         return_models: keep each fold's fitted model in ``report.models``.
-        progress: show a progress bar over the folds.
+        progress: show progress bars over the stages.
     """
     model = VLAScope() if model is None else model
-    checkpoints = tuple(int(k) for k in checkpoints)
-    fractions = tuple(float(f) for f in progress_fractions)
-    for k in (*checkpoints, gated_step):
-        if k < model.k_min:
-            raise ValueError(f"checkpoint steps must be >= k_min = {model.k_min}, got {k}")
-    for f in fractions:
-        if not 0.0 < f <= 1.0:
-            raise ValueError(f"progress fractions must be in (0, 1], got {f}")
-    prep = model.prepare(rollouts)
-    tasks = np.unique(prep.tasks)
-    if len(tasks) < 2:
-        raise ValueError(
-            f"leave-one-task-out needs rollouts of at least two tasks, got {tasks.tolist()}"
-        )
-    predictions: list[RolloutPrediction | None] = [None] * len(prep)
-    folds, models = [], {}
-    for task in tqdm(tasks, desc="folds", disable=not progress):
-        train = np.flatnonzero(prep.tasks != task)
-        test = np.flatnonzero(prep.tasks == task)
-        start = time.perf_counter()
-        fold_model = clone(model).fit_prepared(prep, train)
-        for i, pred in zip(test, _predict_fold(fold_model, prep, test, score_id), strict=True):
-            predictions[i] = pred
-        folds.append(
-            {
-                "task_id": int(task),
-                "n_train": int(len(train)),
-                "n_test": int(len(test)),
-                "fit_seconds": round(time.perf_counter() - start, 3),
-            }
-        )
-        if return_models:
-            models[int(task)] = fold_model
-    report = CVReport(
-        predictions=predictions,
-        k_min=model.k_min,
-        ood_threshold=float(model.ood_threshold),
+    reports = cross_validate_variants(
+        rollouts,
+        {"model": model},
         checkpoints=checkpoints,
-        progress_fractions=fractions,
+        progress_fractions=progress_fractions,
         gated_step=gated_step,
-        params=_json_params(model),
-        folds=folds,
-        models=models if return_models else None,
+        score_id=score_id,
+        return_models=return_models,
+        progress=progress,
     )
-    return report
+    return reports["model"]
+
+
+def prepare_variants(
+    rollouts: Iterable[Rollout], variants: Mapping[str, VLAScope], *, progress: bool = False
+) -> PreparedRollouts:
+    """Read ``rollouts`` once for :func:`cross_validate_variants` of ``variants`` (to reuse
+    the pass, e.g. for the ``z0`` of every rollout in ``.z0``)."""
+    base = check_shared_params(variants)
+    for template in variants.values():
+        template._check_params()
+    return PreparedRollouts.build(
+        rollouts,
+        k_min=base.k_min,
+        aggregations=[m._aggregation for m in variants.values() if m._uses_representation],
+        n_pca_prefixes=base.n_pca_prefixes,
+        progress=progress,
+    )
+
+
+def cross_validate_variants(
+    rollouts: Iterable[Rollout] | PreparedRollouts,
+    variants: Mapping[str, VLAScope],
+    *,
+    checkpoints: Iterable[int] = PAPER_CHECKPOINTS,
+    progress_fractions: Iterable[float] = PAPER_PROGRESS,
+    gated_step: int = 60,
+    score_id: bool = False,
+    return_models: bool = False,
+    progress: bool = False,
+    memory_budget: int = DEFAULT_MEMORY_BUDGET,
+) -> dict[str, CVReport]:
+    """:func:`cross_validate` of several variants of the model on the same folds.
+
+    The variants (e.g. the paper's ablations: ``VLAScope(features=("type", "actions"))``,
+    ``VLAScope(aggregation="current")``, ...) must agree on the characterizer's
+    parameters (:data:`~vlascope_gym.scoring.crossfit.SHARED_PARAMS`); the work they have
+    in common (reading the collection, Module 1 per fold, projecting representations) is
+    done once (see :mod:`vlascope_gym.scoring.crossfit`). Each report is what
+    ``cross_validate(rollouts, variant)`` returns.
+
+    Args:
+        rollouts: the collection, or the result of :func:`prepare_variants` on it.
+        variants: unfitted templates by name; the result has the same keys.
+        memory_budget: bytes of projected representations held at once.
+        Others: as for :func:`cross_validate`.
+    """
+    base = check_shared_params(variants)
+    checkpoints, fractions = _check_report_steps(
+        base.k_min, checkpoints, progress_fractions, gated_step
+    )
+    if isinstance(rollouts, PreparedRollouts):
+        prep = rollouts
+        missing = [
+            name
+            for name, m in variants.items()
+            if m._uses_representation and m._aggregation not in prep.subsets
+        ]
+        if prep.k_min != base.k_min or prep.n_pca_prefixes != base.n_pca_prefixes or missing:
+            raise ValueError(
+                "the prepared rollouts do not match these variants (k_min, n_pca_prefixes or "
+                "aggregations); prepare them with prepare_variants(rollouts, variants)"
+            )
+    else:
+        prep = prepare_variants(rollouts, variants, progress=progress)
+    fits = cross_fit(
+        prep, variants, score_id=score_id, progress=progress, memory_budget=memory_budget
+    )
+    reports = {}
+    for name, template in variants.items():
+        folds = [
+            {
+                "task_id": f.task,
+                "n_train": f.n_train,
+                "n_test": int(len(f.test)),
+                "fit_seconds": round(f.seconds, 3),
+            }
+            for f in fits[name]
+        ]
+        reports[name] = CVReport(
+            predictions=_predictions(prep, fits[name]),
+            k_min=template.k_min,
+            ood_threshold=float(template.ood_threshold),
+            checkpoints=checkpoints,
+            progress_fractions=fractions,
+            gated_step=gated_step,
+            params=_json_params(template),
+            folds=folds,
+            models={f.task: f.model for f in fits[name]} if return_models else None,
+        )
+    return reports

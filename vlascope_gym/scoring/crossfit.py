@@ -1,0 +1,315 @@
+"""Leave-one-task-out fitting of several model variants at once, sharing their common work.
+
+An evaluation retrains ablations and alternative aggregations of the method on the same
+folds. Fitted one after another, every variant would refit the characterizer of every
+fold and read every rollout's ``d_h``-dimensional representations once per fold. Here
+the variants share:
+
+* one pass over the collection for everything but the per-step projections
+  (:class:`~vlascope_gym.scoring.prepared.PreparedRollouts`, with the PCA-fitting rows
+  of every aggregation in use);
+* per fold, Module 1 (binary classifier, type classifier, training-side types), which
+  is the same for variants that agree on its parameters (required, see
+  :data:`SHARED_PARAMS`);
+* the inner type classifiers between folds: the one fitted without tasks ``a`` and
+  ``b`` serves fold ``a``'s inner split ``b`` and fold ``b``'s inner split ``a``;
+* the projection of the per-step representations: one pass over the rollouts projects
+  each one's steps through the representation transforms of many (fold, variant) jobs
+  in a single matrix product, as many jobs per pass as fit in ``memory_budget`` bytes.
+
+Each fold model is the model ``clone(variant).fit_prepared(prep, train)`` produces: the
+same estimators fitted on the same rows in the same order (tested against a direct fit).
+The one difference is rounding: BLAS chooses its kernels by matrix shape, so a block of
+the bulk product can differ from the product with one projection in the last bit, and
+risks agree to about 1e-15 rather than bit for bit.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from sklearn.base import clone
+from tqdm.auto import tqdm
+
+from vlascope_gym.scoring.characterizer import type_probabilities
+from vlascope_gym.scoring.model import VLAScope, convergence_log
+from vlascope_gym.scoring.prepared import PreparedRollouts
+from vlascope_gym.scoring.risk import RiskFeatures
+
+SHARED_PARAMS = (
+    "k_min",
+    "n_pca_prefixes",
+    "training_types",
+    "tol",
+    "ood_C",
+    "ood_max_iter",
+    "type_C",
+    "type_max_iter",
+    "text_weight",
+    "ood_inputs",
+    "ood_threshold",
+    "random_state",
+)
+"""Parameters that variants fitted together must share (they define Module 1 and the
+prepared collection); the risk predictor's parameters may differ."""
+
+DEFAULT_MEMORY_BUDGET = 1 << 30
+_MODULE1_ATTRIBUTES = ("ood_classifier_", "type_classifier_", "training_types_")
+
+
+def check_shared_params(variants: Mapping[str, VLAScope]) -> VLAScope:
+    """Raise unless every variant agrees on :data:`SHARED_PARAMS`; return the first."""
+    if not variants:
+        raise ValueError("no model variants given; pass e.g. {'full': VLAScope()}")
+    items = list(variants.items())
+    for name, model in items:
+        if not isinstance(model, VLAScope):
+            raise TypeError(f"variant {name!r} is a {type(model).__name__}, expected VLAScope")
+    first_name, first = items[0]
+    base = first.get_params()
+    for name, model in items[1:]:
+        params = model.get_params()
+        differ = [p for p in SHARED_PARAMS if params[p] != base[p]]
+        if differ:
+            raise ValueError(
+                f"variants {first_name!r} and {name!r} differ in {', '.join(differ)}; variants "
+                "cross-validated together share the characterizer, so only the risk "
+                "predictor's parameters may differ (cross-validate the others separately)"
+            )
+    return first
+
+
+@dataclass
+class FoldFit:
+    """One variant's model for one held-out task, with its held-out outputs.
+
+    Attributes:
+        test: indices (into the prepared collection) of the held-out rollouts.
+        ood_scores, type_probs: Module 1's outputs on them.
+        risks: per held-out rollout, ``(T,)`` risks (entry ``k - 1`` after ``k``
+            actions, NaN unscored) or None when not scored (in distribution).
+    """
+
+    task: int
+    n_train: int
+    model: VLAScope
+    test: np.ndarray
+    ood_scores: np.ndarray
+    type_probs: np.ndarray
+    risks: list[np.ndarray | None]
+    seconds: float
+
+
+@dataclass
+class _Fold:
+    task: int
+    train: np.ndarray
+    test: np.ndarray
+    module1: VLAScope
+    ood: np.ndarray
+    types: np.ndarray
+    scores: np.ndarray
+    probs: np.ndarray
+    caught: list[str]
+    seconds: float
+
+
+@dataclass
+class _Job:
+    name: str
+    fold: _Fold
+    model: VLAScope
+    ct: object
+    features: RiskFeatures
+    elig: np.ndarray
+    elig_types: np.ndarray
+    caught: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def uses_representation(self) -> bool:
+        return self.features.layout.use_representation
+
+
+def _scored(prep: PreparedRollouts, i: int, score_id: bool) -> bool:
+    return bool(prep.is_ood[i] or score_id)
+
+
+def cross_fit(
+    prep: PreparedRollouts,
+    variants: Mapping[str, VLAScope],
+    *,
+    score_id: bool = False,
+    progress: bool = False,
+    memory_budget: int = DEFAULT_MEMORY_BUDGET,
+) -> dict[str, list[FoldFit]]:
+    """Fit every variant on every leave-one-task-out fold of ``prep``.
+
+    Args:
+        prep: the collection, prepared with the aggregations of every variant.
+        variants: unfitted templates by name; they must share :data:`SHARED_PARAMS`.
+        score_id: also compute held-out risks of in-distribution rollouts.
+        progress: progress bars over the stages.
+        memory_budget: bytes of projected steps held at once; more passes over the
+            representations when the jobs need more.
+
+    Returns:
+        Per variant, its :class:`FoldFit` for each task in ascending order.
+    """
+    base = check_shared_params(variants)
+    tasks = np.unique(prep.tasks)
+    if len(tasks) < 2:
+        raise ValueError(
+            f"leave-one-task-out needs rollouts of at least two tasks, got {tasks.tolist()}"
+        )
+    folds = _fit_characterizers(prep, base, tasks, progress)
+    jobs = []
+    bar = tqdm(total=len(folds) * len(variants), desc="representation fits", disable=not progress)
+    for fold in folds:
+        for name, template in variants.items():
+            start = time.perf_counter()
+            model = clone(template)
+            for attr in _MODULE1_ATTRIBUTES:
+                setattr(model, attr, getattr(fold.module1, attr))
+            elig, elig_types = model._risk_training_set(prep, fold.ood, fold.types)
+            ct, features = model._fit_representation(prep, elig, elig_types)
+            job = _Job(name, fold, model, ct, features, elig, elig_types)
+            job.seconds = time.perf_counter() - start
+            jobs.append(job)
+            bar.update()
+    bar.close()
+
+    results: dict[str, list[FoldFit]] = {name: [] for name in variants}
+    done: dict[int, FoldFit] = {}
+    rep_jobs = [j for j in jobs if j.uses_representation]
+    plain = [j for j in jobs if not j.uses_representation]
+    bar = tqdm(total=len(jobs), desc="risk fits", disable=not progress)
+    for job in plain:
+        done[id(job)] = _finish(prep, job, None, score_id)
+        bar.update()
+    chunks = _chunks(prep, rep_jobs, score_id, memory_budget)
+    for n, chunk in enumerate(chunks, 1):
+        projected = _project(prep, chunk, score_id, progress, f"projecting {n}/{len(chunks)}")
+        for job, P in zip(chunk, projected, strict=True):
+            done[id(job)] = _finish(prep, job, P, score_id)
+            bar.update()
+        del projected
+    bar.close()
+    for job in jobs:
+        results[job.name].append(done[id(job)])
+    return results
+
+
+def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool) -> list[_Fold]:
+    cache: dict = {}
+    folds = []
+    for task in tqdm(tasks, desc="characterizer folds", disable=not progress):
+        start = time.perf_counter()
+        train = np.flatnonzero(prep.tasks != task)
+        test = np.flatnonzero(prep.tasks == task)
+        module1 = clone(base)
+        with convergence_log("VLAScope.fit (characterizer)") as caught:
+            ood, types = module1._fit_characterizer(prep, train, cache)
+        # What predict_ood / predict_type_proba compute, before the risk model exists.
+        scores = module1.ood_classifier_.predict_proba(prep.z0[test])[:, 1]
+        probs = type_probabilities(module1.type_classifier_, prep.z0[test])
+        folds.append(
+            _Fold(
+                int(task),
+                train,
+                test,
+                module1,
+                ood,
+                types,
+                scores,
+                probs,
+                caught,
+                time.perf_counter() - start,
+            )
+        )
+    return folds
+
+
+def _scored_rows(prep: PreparedRollouts, k_min: int, score_id: bool) -> np.ndarray:
+    """The rollouts whose steps are projected: scored ones that run past ``k_min``."""
+    return np.array(
+        [i for i in range(len(prep)) if _scored(prep, i, score_id) and prep.lengths[i] > k_min],
+        dtype=np.int64,
+    )
+
+
+def _chunks(prep, jobs: list[_Job], score_id: bool, budget: int) -> list[list[_Job]]:
+    """Consecutive groups of jobs whose projected steps fit in ``budget`` bytes together."""
+    if not jobs:
+        return []
+    k_min = jobs[0].model.k_min
+    rows = _scored_rows(prep, k_min, score_id)
+    n_steps = int((prep.lengths[rows] - k_min + 1).sum())
+    chunks: list[list[_Job]] = [[]]
+    used = 0
+    for job in jobs:
+        size = n_steps * job.features.layout.n_components * 8
+        if chunks[-1] and used + size > budget:
+            chunks.append([])
+            used = 0
+        chunks[-1].append(job)
+        used += size
+    return chunks
+
+
+def _project(prep, chunk: list[_Job], score_id: bool, progress: bool, desc: str):
+    """Per job, ``{rollout index: project_steps}`` for every scored rollout, in one pass."""
+    k_min = chunk[0].model.k_min
+    matrices = [j.features.projection.matrix for j in chunk]
+    stacked = np.vstack(matrices)
+    bounds = np.cumsum([0] + [len(m) for m in matrices])
+    out: list[dict[int, np.ndarray]] = [{} for _ in chunk]
+    for i in tqdm(_scored_rows(prep, k_min, score_id), desc=desc, disable=not progress):
+        T = int(prep.lengths[i])
+        H = np.asarray(prep.rollouts[i].representations[k_min - 1 : T], dtype=np.float64)
+        # One product for every job; each block is H @ matrix.T of that job (to rounding).
+        P = H @ stacked.T
+        for j in range(len(chunk)):
+            out[j][int(i)] = np.ascontiguousarray(P[:, bounds[j] : bounds[j + 1]])
+    return out
+
+
+def _finish(prep, job: _Job, projected, score_id: bool) -> FoldFit:
+    """Fit the job's risk classifier, complete its model, score its held-out rollouts."""
+    start = time.perf_counter()
+    model, fold = job.model, job.fold
+    with convergence_log("VLAScope.fit") as caught:
+        n_prefixes = model._fit_risk_classifier(
+            prep, job.ct, job.features, job.elig, job.elig_types, projected
+        )
+    seconds = job.seconds + fold.seconds + time.perf_counter() - start
+    model._finish_fit(prep, fold.train, fold.ood, n_prefixes, fold.caught + caught, start)
+    model.training_summary_["fit_seconds"] = round(seconds, 3)
+    features = model.risk_params_.features
+    k_min = model.k_min
+    risks: list[np.ndarray | None] = []
+    for j, i in enumerate(fold.test):
+        if not _scored(prep, i, score_id):
+            risks.append(None)
+            continue
+        T = int(prep.lengths[i])
+        r = np.full(T, np.nan)
+        if T > k_min:
+            P = projected[int(i)] if features.layout.use_representation else None
+            type_index = int(np.argmax(fold.probs[j]))
+            X = features.from_projected_steps(type_index, prep.actions[i], P)
+            r[k_min - 1 : T - 1] = model.predict_risk_features(X)[:-1]
+        risks.append(r)
+    return FoldFit(
+        task=fold.task,
+        n_train=len(fold.train),
+        model=model,
+        test=fold.test,
+        ood_scores=fold.scores,
+        type_probs=fold.probs,
+        risks=risks,
+        seconds=seconds,
+    )

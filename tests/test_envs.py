@@ -17,7 +17,7 @@ from vlascope_gym.envs import (
     Region,
     SceneHook,
 )
-from vlascope_gym.envs.tasks import init_state_unit_draws
+from vlascope_gym.envs.tasks import SCENE_OBJECTS, init_state_unit_draws
 
 ENV_ID = "vlascope/LiberoSpatial-v0"
 
@@ -61,15 +61,7 @@ def test_tasks_are_liberos_ten_in_order():
     assert [t.instruction for t in LIBERO_SPATIAL_TASKS] == LIBERO_INSTRUCTIONS
     for task in LIBERO_SPATIAL_TASKS:
         assert task.name == task.instruction.replace(" ", "_")
-        assert set(task.placements) == {
-            "flat_stove",
-            "wooden_cabinet",
-            "plate",
-            "ramekin",
-            "cookie_box",
-            "bowl_1",
-            "bowl_2",
-        }
+        assert set(task.placements) == set(SCENE_OBJECTS)
         for region in task.placements.values():
             assert region in TABLE_REGIONS or region in OBJECT_REGIONS
         assert task.drawer_open == (task.task_id == 4)

@@ -25,8 +25,11 @@ _GRASP_DEPTH = 0.010
 _CLEARANCE = 0.07  # hand height above the rim while approaching
 _CARRY_Z = 1.18  # lowest carrying height (world z) of the grip site
 _PRESS = 0.004  # lower the bowl this far into its goal's top before opening
-_REACH = 0.72  # beyond this horizontal distance from the base the Panda's tracking degrades
-_MIN_CLEARANCE = 0.005  # between the open hand and any other object at the grasp
+# Comfortable horizontal distances of the grip site from the robot's base: farther, the arm is
+# stretched straight; nearer, the elbow is folded to its limit (the stove sits there).
+_REACH = (0.35, 0.72)
+_LIFT = 0.07  # rise straight up this far before moving sideways (clears drawer walls)
+_MIN_CLEARANCE = 0.0  # between the open hand's bounding boxes and other objects at the grasp
 
 # The open Panda hand in the grip site's frame (x: the fingers' closing axis, z: up here):
 # rectangles (x_lo, x_hi, y_lo, y_hi) and the height of their lowest point above the site.
@@ -53,12 +56,13 @@ class OracleAgent:
     The grasp: one finger inside the bowl, one outside, around the rim's vertical lip. On its
     first action the oracle chooses the hand's yaw and the side of the rim to grasp: among
     candidate yaws (multiples of 22.5 degrees from the start) and both sides, those whose open
-    hand, lowered to the grasp, keeps 5 mm from every other object's collision shapes; of those,
-    the one needing the least turn, unless it puts the hand beyond comfortable reach (the
-    plate and some bowls sit near the edge of the Panda's workspace) at the grasp or when the
-    bowl is over the goal. Motion is a proportional controller on the grip site's
-    position with gain ``gain`` (a full-scale OSC delta moves the hand only about 1.3 cm per
-    step, so a unit gain would not finish in time) and on its orientation.
+    hand, lowered to the grasp, stays clear of every other object's collision shapes; of those,
+    the one needing the least turn, unless it puts the hand out of comfortable reach (the
+    plate and some bowls sit near the far edge of the Panda's workspace, the stove near the
+    near edge) at the grasp or when the bowl is over the goal. Motion is a proportional
+    controller on the grip site's position with gain ``gain`` (a full-scale OSC delta moves
+    the hand only about 1.3 cm per step, so a unit gain would not finish in time) and on its
+    orientation.
 
     Args:
         env: a built-in scene env (or a wrapper of one); the oracle reads ``env.unwrapped``.
@@ -107,6 +111,7 @@ class OracleAgent:
         self._side = 1
         self._grasp_offset: np.ndarray | None = None
         self._carry_z = _CARRY_Z
+        self._lift_z = _CARRY_Z
         self._finger_qpos: np.ndarray | None = None
         self._first = True
         self.last_step = None
@@ -145,8 +150,10 @@ class OracleAgent:
             if self._grasp_offset is None:  # frozen at the grasp: the bowl now rises with us
                 self._grasp_offset = eef[:2] - bowl_pos[:2]
                 self._carry_z = max(_CARRY_Z, eef[2] + 0.10)
+                self._lift_z = eef[2] + _LIFT
             target_pos = np.array([*(bowl_pos[:2] + self._grasp_offset), self._carry_z])
-            done = eef[2] > self._carry_z - 0.01
+            # Then rise and move at once: near the base, the folded arm cannot rise far in place.
+            done = eef[2] > self._lift_z
         elif phase == "carry":
             gripper_open = False
             offset = eef[:2] - bowl_pos[:2]  # the bowl may have swung a little in the grasp
@@ -212,7 +219,9 @@ class OracleAgent:
                 clearance = _hand_clearance(grasp, jaw, grasp_z, obstacles)
                 reach_pick = np.linalg.norm(grasp - base)
                 reach_place = np.linalg.norm(goal_pos[:2] + (grasp - bowl_pos[:2]) - base)
-                beyond = max(0.0, reach_pick - _REACH) + max(0.0, reach_place - _REACH)
+                beyond = sum(
+                    max(0.0, _REACH[0] - r, r - _REACH[1]) for r in (reach_pick, reach_place)
+                )
                 cost = 0.5 * abs(yaw) + 20.0 * beyond
                 key = (clearance < _MIN_CLEARANCE, cost)
                 if best is None or key < best[0]:

@@ -15,6 +15,8 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("vlascope_gym.demo", "run monitored episodes on the built-in scene (the main job)"),
     "gallery": ("vlascope_gym.perturb.gallery", "draw every shift type at every level (PNG)"),
+    "train": ("vlascope_gym.train", "fit the method on a rollout store, export the ONNX bundle"),
+    "evaluate": ("vlascope_gym.evaluate", "the paper's evaluation of a store: tables and plots"),
     "collect": ("vlascope_gym.collect", "run the shift protocol, record every rollout"),
 }
 

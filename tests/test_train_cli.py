@@ -1,0 +1,110 @@
+"""`vlascope train` on a small real store: the bundle, its conformal alarm, what it prints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from store_builders import (
+    N_COMPONENTS,
+    add_garbage_file,
+    only_task,
+    run_cli,
+    small_rollouts,
+    write_store,
+)
+
+from vlascope_gym import scoring
+from vlascope_gym.data import RolloutDataset
+from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
+from vlascope_gym.wrappers.risk_monitor import conformal_alarm
+
+ARGS = ["--n-components", str(N_COMPONENTS), "--alpha", "0.2", "--alarm-steps", "10", "50"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    import contextlib
+    import io
+
+    from vlascope_gym.cli import main
+
+    tmp = tmp_path_factory.mktemp("train")
+    store = write_store(tmp / "store", small_rollouts())
+    add_garbage_file(store)
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(["train", str(store), "--out", str(tmp / "models"), *ARGS])
+    return rc, store, tmp / "models", out.getvalue(), err.getvalue()
+
+
+def test_it_writes_a_loadable_bundle_with_the_alarm(trained):
+    rc, store, models, _, err = trained
+    assert rc == 0, err
+    manifest = json.loads((models / "manifest.json").read_text())
+    alarm = manifest["alarm"]
+    assert alarm["method"] == "conformal" and alarm["alpha"] == 0.2
+    assert alarm["steps"] == [10, 50] and 0.0 <= alarm["threshold"] <= 1.0
+    scorer = scoring.load(models)
+    assert scorer.manifest["alarm"] == alarm
+    # the contract RiskMonitorWrapper(alarm="conformal") reads
+    assert conformal_alarm(scorer.manifest).threshold == alarm["threshold"]
+    assert manifest["training_summary"]["n_rollouts"] == 3 * (6 + 7 * 3)
+    assert manifest["metadata"]["data"] == str(store)
+
+
+def test_the_threshold_is_the_conformal_quantile_of_held_out_successes(trained):
+    _, store, models, out, _ = trained
+    with pytest.warns(UserWarning, match="garbage"):
+        ds = RolloutDataset(store)
+    cv = scoring.cross_validate(ds, scoring.VLAScope(n_components=N_COMPONENTS))
+    expected = calibrate_alarm(cv.predictions, alpha=0.2, steps=(10, 50))
+    alarm = scoring.load(models).manifest["alarm"]
+    assert alarm["threshold"] == pytest.approx(expected.threshold_, abs=1e-12)
+    n_success = sum(p.success for p in cv.predictions if p.is_ood)
+    assert alarm["n"] == expected.n_ == n_success
+    # successes that ran: their running maximum exceeds the threshold for at most ~alpha
+    rates = cross_conformal_rates(cv.predictions, alpha=0.2, steps=(10, 50))
+    assert f"{rates['n_success_alarmed']}/{rates['n_success']}" in out
+    assert f"{rates['n_failure_alarmed']}/{rates['n_failure']}" in out
+
+
+def test_the_bundle_is_the_model_fitted_on_every_rollout(trained):
+    _, store, models, _, _ = trained
+    with pytest.warns(UserWarning):
+        ds = RolloutDataset(store)
+    direct = scoring.VLAScope(n_components=N_COMPONENTS).fit(ds)
+    scorer = scoring.load(models)
+    r = ds[40]
+    ood = scorer.characterize(r.z0)
+    assert ood.score == pytest.approx(direct.characterize(r.z0).score, abs=1e-9)
+    session = scorer.session(ood.type)
+    risks = [session.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    np.testing.assert_allclose(risks[9:], direct.predict_risk(r, ood.type)[9:], atol=1e-9)
+
+
+def test_it_prints_counts_per_task_and_type_and_the_success_rate(trained):
+    _, _, _, out, err = trained
+    assert "skipped 1 invalid rollout file(s): t01-id-garbage.h5" in err
+    lines = out.splitlines()
+    header = next(line for line in lines if line.startswith("task"))
+    for column in ("id", "background", "robot", "total"):
+        assert column in header
+    assert any(line.startswith("0 ") and "6 (" in line for line in lines)
+    assert any(line.startswith("all ") and "81 (" in line for line in lines)
+    assert "success rate: in-distribution" in out and "shifted" in out
+    assert "conformal alarm: threshold" in out and "Traceback" not in err
+
+
+def test_bad_input(tmp_path, capsys):
+    write_store(tmp_path / "one", only_task(small_rollouts(), 2))
+    rc, _, err = run_cli(["train", str(tmp_path / "one"), "--out", str(tmp_path / "m")], capsys)
+    assert rc == 2 and "at least 3 tasks" in err and "Traceback" not in err
+    assert not (tmp_path / "m").exists()
+    rc, _, err = run_cli(["train", str(tmp_path / "none"), "--out", str(tmp_path / "m")], capsys)
+    assert rc == 2 and "no such directory" in err
+    rc, _, err = run_cli(
+        ["train", str(tmp_path / "one"), "--out", str(tmp_path / "m"), "--alpha", "0"], capsys
+    )
+    assert rc == 2 and "alpha must be in (0, 1)" in err

@@ -1,0 +1,115 @@
+"""Reproduce the paper's evaluation on a rollout store: tables (Markdown, JSON) and plots.
+
+Cross-validates VLA-Scope leave-one-task-out on DATA, retrains its ablations and other
+representation aggregations on the same folds, runs the ID-only cosine 1-NN OOD
+baseline, calibrates the conformal alarm, and writes into REPORT:
+
+  report.md         the seven table groups in the paper's form, with the figures linked
+  report.json       the same numbers (and the data behind every plot)
+  predictions.json  every rollout's pooled held-out outputs (OOD score, type, risks)
+  timing.json       seconds per stage (the only file that differs between reruns)
+  *.png             ROC curves at steps 30 and 60, ROC-AUC against step, per-type
+                    failure rates, example risk curves per type, step-60 reliability
+
+Example:
+    vlascope evaluate rollouts/ --out report/
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from vlascope_gym import store_commands
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    store_commands.add_arguments(parser, "report directory to write", "REPORT")
+    parser.add_argument(
+        "--memory-budget-mb",
+        type=int,
+        default=1024,
+        help="MiB of projected representations held at once (default 1024); lower it to "
+        "trade memory for more passes over the store",
+    )
+    parser.add_argument(
+        "--header",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="Markdown to put at the top of report.md (e.g. how the data was collected)",
+    )
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a reader never sees half a report)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def write_report(out: Path, ev, header: str = "") -> None:
+    """Write the report files of an :class:`~vlascope_gym.report.evaluation.Evaluation`."""
+    from vlascope_gym.report import plots, tables
+
+    out.mkdir(parents=True, exist_ok=True)
+    k_min = ev.method.k_min
+    figures = plots.write_figures(ev.results, ev.method.predictions, k_min, out)
+    write_text(out / "report.json", tables.to_json(ev.results))
+    write_text(out / "report.md", tables.to_markdown(ev.results, figures, header))
+    predictions = [p.to_dict() for p in ev.method.predictions]
+    write_text(out / "predictions.json", json.dumps(predictions, allow_nan=False) + "\n")
+    write_text(out / "timing.json", json.dumps(ev.timing, indent=1) + "\n")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vlascope_gym.report import evaluation, tables
+    from vlascope_gym.store_input import InputError
+
+    try:
+        s = store_commands.setup("evaluate", args)
+        if args.memory_budget_mb < 1:
+            raise InputError(f"--memory-budget-mb must be >= 1, got {args.memory_budget_mb}")
+        header = args.header.read_text() if args.header is not None else ""
+    except (InputError, ValueError, OSError) as err:
+        return store_commands.fail("evaluate", str(err))
+
+    def work(ds):
+        return evaluation.run_evaluation(
+            ds,
+            s.model,
+            alpha=s.alpha,
+            alarm_steps=s.alarm_steps,
+            progress=True,
+            memory_budget=args.memory_budget_mb << 20,
+        )
+
+    try:
+        ev = store_commands.fit_on_store(s, work)
+    except (InputError, ValueError) as err:
+        return s.fail(str(err))
+    ds = s.dataset
+    ev.results["data"] = {
+        "path": str(args.data),
+        "n_rollouts": len(ds),
+        "tasks": sorted(set(ds.task_ids.tolist())),
+        "skipped": [str(x) for x in s.skipped],
+    }
+    write_report(args.out, ev, header)
+
+    r = ev.results
+    risk = {x["step"]: x for x in r["risk"]}
+    print(
+        f"OOD ROC-AUC {tables.auc(r['ood']['roc_auc'])}, type accuracy "
+        f"{tables.pct(r['ood']['type_accuracy'])} %, risk ROC-AUC @30 "
+        f"{tables.auc(risk.get(30, {}).get('roc_auc'))}, @60 "
+        f"{tables.auc(risk.get(60, {}).get('roc_auc'))}; conformal alarm held-out "
+        f"false-alarm rate {tables.pct(r['conformal']['held_out']['false_alarm_rate'])} %"
+    )
+    print(f"wrote {args.out / 'report.md'} ({ev.timing['total']:.0f} s)")
+    return 0

@@ -1,0 +1,103 @@
+"""Fit VLA-Scope on every task of a rollout store and export the ONNX bundle.
+
+Fits the OOD characterizer and the failure-risk predictor on all rollouts of DATA, and
+a split-conformal alarm threshold on held-out predictions: a leave-one-task-out
+cross-validation scores every successful shifted rollout with a model that never saw its
+task, and the threshold is the ceil((n+1)(1-alpha))/n quantile of their running-maximum
+risk over the alarm's step range, so that at most a fraction alpha of successful
+rollouts ever raise an alarm there. The bundle's manifest stores it under "alarm"
+(read by RiskMonitorWrapper(alarm="conformal")).
+
+Example:
+    vlascope train rollouts/ --out models/ --alpha 0.1 --alarm-steps 10 60
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from vlascope_gym import store_commands
+
+_STAGES = ("cross-validating for the alarm", "fitting on every task", "exporting the bundle")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    store_commands.add_arguments(parser, "bundle directory to write", "MODELS")
+
+
+def _percent(a: int, b: int) -> str:
+    return f"{100 * a / b:.1f} % ({a}/{b})" if b else "undefined (0 rollouts)"
+
+
+def _fmt(x) -> str:
+    return "undefined" if x is None else f"{x:.4f}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm.auto import tqdm
+
+    from vlascope_gym import scoring
+    from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
+    from vlascope_gym.store_input import InputError
+
+    try:
+        s = store_commands.setup("train", args)
+    except (InputError, ValueError) as err:
+        return store_commands.fail("train", str(err))
+    model = s.model
+
+    def work(ds):
+        stages = tqdm(_STAGES, desc="train", unit="stage")
+        stages.set_postfix_str(_STAGES[0])
+        cv = scoring.cross_validate(ds, model, progress=True)
+        stages.update()
+        stages.set_postfix_str(_STAGES[1])
+        fitted = scoring.VLAScope(**{**model.get_params(), "verbose": True}).fit(ds)
+        stages.update()
+        return cv, fitted, stages
+
+    try:
+        cv, fitted, stages = store_commands.fit_on_store(s, work)
+    except (InputError, ValueError) as err:
+        return s.fail(str(err))
+
+    try:
+        alarm = calibrate_alarm(cv.predictions, alpha=s.alpha, steps=s.alarm_steps)
+    except ValueError as err:
+        alarm = None
+        s.warn(f"no conformal alarm in the bundle: {err}")
+    rates = cross_conformal_rates(cv.predictions, alpha=s.alpha, steps=s.alarm_steps)
+
+    stages.set_postfix_str(_STAGES[2])
+    metadata = {"data": str(args.data), "n_rollouts": len(s.dataset)}
+    path = fitted.export(args.out, metadata=metadata, alarm=alarm and alarm.to_manifest())
+    stages.update()
+    stages.close()
+
+    t = fitted.training_summary_
+    print(
+        f"fitted on {t['n_rollouts']} rollouts of tasks {t['tasks']}; risk predictor on "
+        f"{t['n_ood']} shifted ({t['ood_success']} successes, {t['ood_failure']} failures, "
+        f"{t['risk_prefixes']} prefixes)"
+    )
+    ood, r30, r60 = cv.ood, cv.risk_at(30), cv.risk_at(60)
+    print(
+        "held-out (leave-one-task-out): OOD ROC-AUC "
+        f"{_fmt(ood['roc_auc'])}, type accuracy {_fmt(ood['type_accuracy'])}, "
+        f"risk ROC-AUC @30 {_fmt(r30['roc_auc'])}, @60 {_fmt(r60['roc_auc'])}"
+    )
+    first, last = s.alarm_steps
+    if alarm is not None:
+        print(
+            f"conformal alarm: threshold {alarm.threshold_:.4f} (alpha {s.alpha}, n = "
+            f"{alarm.n_} successful held-out rollouts, steps {first}-{last})"
+        )
+    print(
+        "  on held-out tasks (threshold from the other tasks): false-alarm rate "
+        f"{_percent(rates['n_success_alarmed'], rates['n_success'])}, recall "
+        f"{_percent(rates['n_failure_alarmed'], rates['n_failure'])}"
+    )
+    for item in rates["skipped"]:
+        s.warn(f"conformal check skipped task {item['task_id']}: {item['reason']}")
+    print(f"wrote {path}")
+    return 0

@@ -19,12 +19,13 @@ from vlascope_gym.perturb.levels import LEVELS, NOISE_FAMILIES
 
 @pytest.fixture(scope="module")
 def image():
-    """A structured test picture: stripes, a disc and a gradient (blur has edges to act on)."""
-    h = w = 96
+    """A structured test picture: stripes, a disc and a gradient (blur has edges to act on),
+    at the level tables' reference width, so their pixel values apply unscaled."""
+    h = w = 256
     y, x = np.mgrid[0:h, 0:w]
     img = np.zeros((h, w, 3), np.uint8)
-    img[..., 0] = np.where((x // 6) % 2, 220, 30)
-    img[..., 1] = np.where((x - 48) ** 2 + (y - 48) ** 2 < 20**2, 250, 10)
+    img[..., 0] = np.where((x // 12) % 2, 220, 30)
+    img[..., 1] = np.where((x - 128) ** 2 + (y - 128) ** 2 < 50**2, 250, 10)
     img[..., 2] = (255 * y / h).astype(np.uint8)
     return img
 
@@ -56,11 +57,13 @@ def test_random_families_differ_with_the_generator(image):
 
 
 def test_pixel_parameters_scale_with_the_width(image):
-    _, p96 = corrupt(image, "gaussian_blur", 5, np.random.default_rng(0))
-    big = np.repeat(np.repeat(image, 2, 0), 2, 1)
-    _, p192 = corrupt(big, "gaussian_blur", 5, np.random.default_rng(0))
-    assert p192["sigma_px"] == pytest.approx(2 * p96["sigma_px"])
-    assert p192["sigma_px"] == pytest.approx(10 * 192 / 256)
+    _, p256 = corrupt(image, "gaussian_blur", 5, np.random.default_rng(0))
+    _, p128 = corrupt(image[::2, ::2].copy(), "gaussian_blur", 5, np.random.default_rng(0))
+    assert p256["sigma_px"] == pytest.approx(10.0)
+    assert p128["sigma_px"] == pytest.approx(5.0)
+    # On a tiny image the mildest blur keeps a floor, so it still changes the picture.
+    _, p32 = corrupt(image[::8, ::8].copy(), "gaussian_blur", 1, np.random.default_rng(0))
+    assert p32["sigma_px"] == pytest.approx(0.7)
 
 
 def test_motion_kernel_runs_along_its_angle():
@@ -87,8 +90,8 @@ def test_identity_limits(image):
 
 def test_zoom_blur_keeps_the_centre_and_blurs_the_border(image):
     out = zoom_blur(image, 1.5)
-    centre = np.abs(out[44:52, 44:52].astype(int) - image[44:52, 44:52]).mean()
-    border = np.abs(out[:, :8].astype(int) - image[:, :8]).mean()
+    centre = np.abs(out[120:136, 120:136].astype(int) - image[120:136, 120:136]).mean()
+    border = np.abs(out[:, :16].astype(int) - image[:, :16]).mean()
     assert border > 4 * centre
 
 

@@ -34,7 +34,8 @@ class NoiseShift(ShiftWrapper):
     episode; its severity follows the level (:data:`vlascope_gym.perturb.levels.NOISE_LEVELS`,
     pixel values at 256 px, scaled to the image's width). The random parts (motion
     direction, fog pattern, glass displacements) are drawn afresh for every frame from a
-    generator seeded at reset, so the same seed gives the same frames.
+    generator seeded at reset, so the same seed gives the same frames. Only the observation
+    is corrupted: ``render()`` still shows the clean scene.
 
     Args:
         env: an env with a Dict observation holding an ``(H, W, 3)`` uint8 image.

@@ -17,7 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", type=int, default=0, help="LIBERO-Spatial task id, 0-9")
     parser.add_argument("--out", default="gallery.png", help="PNG file to write")
     parser.add_argument("--size", type=int, default=256, help="frame size in pixels")
-    parser.add_argument("--seed", type=int, default=0, help="reset seed of every cell")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="base reset seed (the level-l cells use seed + l)"
+    )
     parser.add_argument("--init-state", type=int, default=0, help="initial state id, 0-49")
     parser.add_argument(
         "--levels", action="store_true", help="also print the table of what each level means"

@@ -35,9 +35,11 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 from skl2onnx import convert_sklearn, update_registered_converter
 from skl2onnx.common.data_types import DoubleTensorType, guess_proto_type
+from skl2onnx.operator_converters.scaler_op import convert_sklearn_scaler
 from skl2onnx.shape_calculators.scaler import calculate_sklearn_scaler_output_shapes
 
 from vlascope_gym.scoring.characterizer import ConstantScaler
+from vlascope_gym.scoring.scaler import FastStandardScaler
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 FORMAT = "vlascope-bundle"
@@ -70,6 +72,14 @@ def _convert_constant_scaler(scope, operator, container) -> None:
     )
 
 
+# FastStandardScaler is a StandardScaler (same fitted attributes): StandardScaler's converter.
+update_registered_converter(
+    FastStandardScaler,
+    "SklearnScaler",
+    calculate_sklearn_scaler_output_shapes,
+    convert_sklearn_scaler,
+    options={"div": ["std", "div", "div_cast"]},
+)
 update_registered_converter(
     ConstantScaler,
     "VlascopeConstantScaler",

@@ -5,7 +5,7 @@ model leaves a group out): ``[one-hot predicted type (7), action features (14), 
 representation (d_h)]``. The fitted scikit-learn pipeline is
 
 ``ColumnTransformer(type passthrough, kept action columns passthrough,
-representation -> StandardScaler -> PCA(n_components))`` -> ``StandardScaler`` (weighted)
+representation -> FastStandardScaler -> PCA(n_components))`` -> ``FastStandardScaler`` (weighted)
 -> ``LogisticRegression`` (L2, L-BFGS, ``C = 1``, 3,000 iterations),
 
 i.e. the paper's ``x_k = [e(c), s_k, r_k]`` (53 dimensions with every group) followed by
@@ -28,7 +28,6 @@ from sklearn.compose import ColumnTransformer
 from sklearn.decomposition import PCA
 from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import Pipeline
-from sklearn.preprocessing import StandardScaler
 
 from vlascope_gym.scoring.aggregation import Aggregation
 from vlascope_gym.scoring.features import (
@@ -37,6 +36,7 @@ from vlascope_gym.scoring.features import (
     N_ACTION_FEATURES,
     action_features,
 )
+from vlascope_gym.scoring.scaler import FastStandardScaler
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 RISK_FEATURE_GROUPS: tuple[str, ...] = ("type", "actions", "representation")
@@ -119,7 +119,7 @@ class RiskLayout:
         if self.use_representation:
             rep = Pipeline(
                 [
-                    ("scale", StandardScaler()),
+                    ("scale", FastStandardScaler()),
                     ("pca", PCA(n_components=self.n_components, random_state=random_state)),
                 ]
             )
@@ -157,9 +157,9 @@ def pca_prefixes(T: int, k_min: int, n: int) -> np.ndarray:
 
 def fit_risk_classifier(
     X: np.ndarray, y: np.ndarray, weights: np.ndarray, *, C: float, tol: float, max_iter: int
-) -> tuple[StandardScaler, LogisticRegression]:
+) -> tuple[FastStandardScaler, LogisticRegression]:
     """``S_x`` and the logistic regression, both fitted with the prefix weights."""
-    scale = StandardScaler().fit(X, sample_weight=weights)
+    scale = FastStandardScaler().fit(X, sample_weight=weights)
     clf = LogisticRegression(C=C, solver="lbfgs", tol=tol, max_iter=max_iter)
     clf.fit(scale.transform(X), y, sample_weight=weights)
     return scale, clf

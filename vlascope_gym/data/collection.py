@@ -38,7 +38,6 @@ __all__ = [
 
 AGENTS = ("scripted", "oracle", "openvla")
 ENV_ID = "vlascope/LiberoSpatial-v0"
-_CHUNK = 4  # episodes handed to a worker at once: few enough to balance, enough to reuse envs
 _ENVS_PER_WORKER = 2  # scene envs a worker keeps (the protocol is ordered by task)
 
 
@@ -263,19 +262,8 @@ def _init_worker(config: CollectConfig) -> None:
     _WORKER = _Worker(config)
 
 
-def _run_chunk(specs: list) -> list[EpisodeResult]:
-    return [_WORKER.run(spec) for spec in specs]
-
-
-def _chunks(specs: list, size: int) -> list[list]:
-    """Consecutive runs of at most ``size`` specs of one task (a worker reuses its env)."""
-    out: list[list] = []
-    for spec in specs:
-        if out and len(out[-1]) < size and out[-1][-1].task_id == spec.task_id:
-            out[-1].append(spec)
-        else:
-            out.append([spec])
-    return out
+def _run_spec(spec) -> EpisodeResult:
+    return _WORKER.run(spec)
 
 
 def collect(
@@ -393,13 +381,13 @@ def _run_pool(config: CollectConfig, pending: list, workers: int, record) -> Non
     with ProcessPoolExecutor(
         workers, mp_context=context, initializer=_init_worker, initargs=(config,)
     ) as pool:
-        size = max(1, min(_CHUNK, -(-len(pending) // workers)))  # every worker gets work
-        futures = {pool.submit(_run_chunk, chunk) for chunk in _chunks(pending, size)}
+        # One episode per call, so progress is reported as each ends. The pool hands calls
+        # out in submission order, i.e. by task, so each worker still reuses its scene envs.
+        futures = {pool.submit(_run_spec, spec) for spec in pending}
         try:
             while futures:
                 finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
-                for future in finished:
-                    record(future.result())  # a worker's exception stops the collection
+                record([f.result() for f in finished])  # a worker's exception stops it all
         except BaseException:
             for future in futures:
                 future.cancel()

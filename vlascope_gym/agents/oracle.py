@@ -13,34 +13,19 @@ from typing import Any
 import numpy as np
 
 from vlascope_gym.agents.base import AgentStep
+from vlascope_gym.agents.grasp import (
+    CARRY_Z,
+    CLEARANCE,
+    GRASP_DEPTH,
+    LIFT,
+    PHASES,
+    PRESS,
+    RIM_RADIUS,
+    plan_grasp,
+    rotation_error,
+)
 
 __all__ = ["OracleAgent", "PHASES"]
-
-PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat")
-"""The oracle's phases, in order (``representation`` one-hot encodes the current one)."""
-
-# Where the grip site goes relative to the bowl's rim: this deep below the rim's top the finger
-# pads cover the vertical lip without the fingertips reaching the slanted flank.
-_GRASP_DEPTH = 0.010
-_CLEARANCE = 0.07  # hand height above the rim while approaching
-_CARRY_Z = 1.18  # lowest carrying height (world z) of the grip site
-_PRESS = 0.004  # lower the bowl this far into its goal's top before opening
-# Comfortable horizontal distances of the grip site from the robot's base: farther, the arm is
-# stretched straight; nearer, the elbow is folded to its limit (the stove sits there).
-_REACH = (0.35, 0.72)
-_LIFT = 0.07  # rise straight up this far before moving sideways (clears drawer walls)
-_MIN_CLEARANCE = 0.0  # between the open hand's bounding boxes and other objects at the grasp
-
-# The open Panda hand in the grip site's frame (x: the fingers' closing axis, z: up here):
-# rectangles (x_lo, x_hi, y_lo, y_hi) and the height of their lowest point above the site.
-_HAND_PARTS = (
-    ((-0.104, 0.104, -0.032, 0.032), 0.026),  # the hand
-    ((0.038, 0.054, -0.01, 0.01), -0.012),  # each fingertip, open
-    ((-0.054, -0.038, -0.01, 0.01), -0.012),
-    ((0.038, 0.066, -0.011, 0.011), 0.01),  # each finger above its tip
-    ((-0.066, -0.038, -0.011, 0.011), 0.01),
-)
-_YAW_CANDIDATES = np.deg2rad([0.0, 22.5, -22.5, 45.0, -45.0, 67.5, -67.5, 90.0])
 
 
 class OracleAgent:
@@ -110,8 +95,8 @@ class OracleAgent:
         self._jaw: np.ndarray | None = None  # unit xy direction of the fingers' closing axis
         self._side = 1
         self._grasp_offset: np.ndarray | None = None
-        self._carry_z = _CARRY_Z
-        self._lift_z = _CARRY_Z
+        self._carry_z = CARRY_Z
+        self._lift_z = CARRY_Z
         self._finger_qpos: np.ndarray | None = None
         self._first = True
         self.last_step = None
@@ -127,30 +112,30 @@ class OracleAgent:
         rim_top = bowl_pos[2] + env.scene.top_height(target)
         if self._jaw is None:
             self._plan(bowl_pos, goal_pos, rim_top)
-        grasp_xy = bowl_pos[:2] + self._side * self._rim_radius() * self._jaw
+        grasp_xy = bowl_pos[:2] + self._side * RIM_RADIUS * self._jaw
 
         gripper_open = True
         phase = PHASES[self.phase]
         if phase == "approach":
-            z = max(rim_top + _CLEARANCE, min(eef[2], _CARRY_Z))
+            z = max(rim_top + CLEARANCE, min(eef[2], CARRY_Z))
             target_pos = np.array([*grasp_xy, z])
             done = (
                 self._reached(eef, target_pos, 0.008)
                 and np.linalg.norm(self._rotation_error()) < 0.05
             )
         elif phase == "descend":
-            target_pos = np.array([*grasp_xy, rim_top - _GRASP_DEPTH])
+            target_pos = np.array([*grasp_xy, rim_top - GRASP_DEPTH])
             done = self._reached(eef, target_pos, 0.004) or self._phase_steps > 30
         elif phase == "close":
-            target_pos = np.array([*grasp_xy, rim_top - _GRASP_DEPTH])
+            target_pos = np.array([*grasp_xy, rim_top - GRASP_DEPTH])
             gripper_open = False
             done = self._fingers_settled() or self._phase_steps > 25
         elif phase == "lift":
             gripper_open = False
             if self._grasp_offset is None:  # frozen at the grasp: the bowl now rises with us
                 self._grasp_offset = eef[:2] - bowl_pos[:2]
-                self._carry_z = max(_CARRY_Z, eef[2] + 0.10)
-                self._lift_z = eef[2] + _LIFT
+                self._carry_z = max(CARRY_Z, eef[2] + 0.10)
+                self._lift_z = eef[2] + LIFT
             target_pos = np.array([*(bowl_pos[:2] + self._grasp_offset), self._carry_z])
             # Then rise and move at once: near the base, the folded arm cannot rise far in place.
             done = eef[2] > self._lift_z
@@ -163,7 +148,7 @@ class OracleAgent:
             gripper_open = False
             offset = eef - bowl_pos
             goal_top = goal_pos[2] + env.scene.top_height(goal)
-            z = goal_top + env.scene.half_height(target) - _PRESS + offset[2]
+            z = goal_top + env.scene.half_height(target) - PRESS + offset[2]
             target_pos = np.array([*(goal_pos[:2] + offset[:2]), z])
             # Open only once the bowl stands on the goal: a bowl dropped from the fingers tips
             # over the side still held and lands off-centre.
@@ -172,7 +157,7 @@ class OracleAgent:
             target_pos = eef.copy()
             done = self._fingers_settled() or self._phase_steps > 25
         else:  # retreat, then hold
-            target_pos = np.array([*eef[:2], rim_top + _CLEARANCE])
+            target_pos = np.array([*eef[:2], rim_top + CLEARANCE])
             done = False
 
         error = target_pos - eef
@@ -205,36 +190,16 @@ class OracleAgent:
     # ------------------------------------------------------------- planning
     def _plan(self, bowl_pos: np.ndarray, goal_pos: np.ndarray, rim_top: float) -> None:
         """Choose the hand's yaw and the rim side to grasp (see the class docstring)."""
-        start = self.env.eef_rotation
-        jaw0 = start[:2, 0] / max(np.linalg.norm(start[:2, 0]), 1e-9)
         obstacles = _obstacle_footprints(self.env, exclude=self.env.task.target)
-        base = self.env.robot_base_pos[:2]
-        grasp_z = rim_top - _GRASP_DEPTH
-        best = None
-        for yaw in _YAW_CANDIDATES:
-            c, s = np.cos(yaw), np.sin(yaw)
-            jaw = np.array([c * jaw0[0] - s * jaw0[1], s * jaw0[0] + c * jaw0[1]])
-            for side in (1, -1):
-                grasp = bowl_pos[:2] + side * self._rim_radius() * jaw
-                clearance = _hand_clearance(grasp, jaw, grasp_z, obstacles)
-                reach_pick = np.linalg.norm(grasp - base)
-                reach_place = np.linalg.norm(goal_pos[:2] + (grasp - bowl_pos[:2]) - base)
-                beyond = sum(
-                    max(0.0, _REACH[0] - r, r - _REACH[1]) for r in (reach_pick, reach_place)
-                )
-                cost = 0.5 * abs(yaw) + 20.0 * beyond
-                key = (clearance < _MIN_CLEARANCE, cost)
-                if best is None or key < best[0]:
-                    best = (key, yaw, jaw, side)
-        _, yaw, self._jaw, self._side = best
-        c, s = np.cos(yaw), np.sin(yaw)
-        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        self._hold_rotation = turn @ start
-
-    def _rim_radius(self) -> float:
-        from vlascope_gym.envs.objects import BOWL_RIM_RADIUS, BOWL_WALL
-
-        return BOWL_RIM_RADIUS - BOWL_WALL / 2  # every built-in target is a black bowl
+        plan = plan_grasp(
+            self.env.eef_rotation,
+            bowl_pos,
+            goal_pos,
+            rim_top,
+            obstacles,
+            self.env.robot_base_pos,
+        )
+        self._jaw, self._side, self._hold_rotation = plan.jaw, plan.side, plan.rotation
 
     # -------------------------------------------------------------- helpers
     def _fingers_settled(self) -> bool:
@@ -254,12 +219,7 @@ class OracleAgent:
 
     def _rotation_error(self) -> np.ndarray:
         """Axis-angle (world frame) that turns the hand to its planned orientation."""
-        r = self._hold_rotation @ self.env.eef_rotation.T
-        angle = np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))
-        if angle < 1e-6:
-            return np.zeros(3)
-        axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-        return axis / (2 * np.sin(angle)) * angle
+        return rotation_error(self._hold_rotation, self.env.eef_rotation)
 
 
 def _obstacle_footprints(env: Any, exclude: str) -> list[tuple]:
@@ -285,30 +245,3 @@ def _obstacle_footprints(env: Any, exclude: str) -> list[tuple]:
                 radius = np.linalg.norm(corners[:, :2] - centre[:2], axis=1).max()
                 footprints.append(("disc", centre[:2], radius, top))
     return footprints
-
-
-def _hand_clearance(grasp: np.ndarray, jaw: np.ndarray, grasp_z: float, footprints) -> float:
-    """Least horizontal distance between the open hand at the grasp and an obstacle that rises
-    above the hand part's lowest point (negative: they overlap)."""
-    across = np.array([-jaw[1], jaw[0]])
-    least = np.inf
-    for (x_lo, x_hi, y_lo, y_hi), above in _HAND_PARTS:
-        u = np.linspace(x_lo, x_hi, 9)
-        v = np.linspace(y_lo, y_hi, 3)
-        uu, vv = np.meshgrid(u, v)
-        points = grasp + uu.reshape(-1, 1) * jaw + vv.reshape(-1, 1) * across
-        bottom = grasp_z + above
-        for fp in footprints:
-            if fp[-1] <= bottom:
-                continue
-            if fp[0] == "box":
-                _, centre, axes, half, _ = fp
-                local = np.abs((points - centre) @ axes) - half
-                outside = np.linalg.norm(np.maximum(local, 0.0), axis=1)
-                inside = np.minimum(local.max(axis=1), 0.0)
-                dist = outside + inside
-            else:
-                _, centre, radius, _ = fp
-                dist = np.linalg.norm(points - centre, axis=1) - radius
-            least = min(least, float(dist.min()))
-    return least

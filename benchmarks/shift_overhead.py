@@ -2,11 +2,12 @@
 
 Every configuration (the bare env, then each shift type at ``--level``, noise once per
 family) runs the same short episode (task, initial state, seed, a fixed action sequence)
-``--repeats`` times, interleaved round by round so that a busy machine slows all of them
-alike. Reported per configuration: the median step time and its ratio to the bare env's
-median from the same run; the wrapper's own cost per step, measured directly (wrapped step
-minus the inner step it contains, timed by a thin wrapper between the two) as a fraction
-of the bare step; and the median reset time and its ratio. Scene-editing shifts act only
+``--repeats`` times, interleaved round by round (each round starting at another
+configuration) so that a busy machine slows all of them alike. Reported per
+configuration: the median step time and its ratio to the bare env's median from the same
+run; the wrapper's own cost per step, measured directly (wrapped step minus the inner step
+it contains, timed by a thin wrapper between the two) as a fraction of the bare step; and
+the median reset time and its ratio. Scene-editing shifts act only
 inside reset, so their step ratio should be 1; noise and language act on every step.
 
     python benchmarks/shift_overhead.py [--camera-size 256] [--steps 30] [--repeats 5]
@@ -83,8 +84,10 @@ def main() -> None:
     actions[:, 6] = -1.0
     configs = configurations()
     results = {name: {"reset": [], "step": [], "own": []} for name, _, _ in configs}
-    for _ in tqdm(range(args.repeats), desc="rounds"):
-        for name, shift, kwargs in configs:
+    for round_ in tqdm(range(args.repeats), desc="rounds"):
+        # Each round starts at another configuration, so none always runs first or last.
+        offset = round_ % len(configs)
+        for name, shift, kwargs in configs[offset:] + configs[:offset]:
             env = timer if shift is None else make_shift(timer, shift, args.level, **kwargs)
             reset_s, steps, own = episode(env, timer, actions, seed=1)
             results[name]["reset"].append(reset_s)
@@ -116,7 +119,9 @@ def main() -> None:
         f"\nshift overhead at level {args.level}, {args.camera_size} px, task {args.task}, "
         f"{args.steps} steps x {args.repeats} rounds (medians)\n"
     )
-    print("| config | step ms | step ratio | own step ms | own / bare step | reset ms | reset ratio |")
+    print(
+        "| config | step ms | step ratio | own step ms | own / bare step | reset ms | reset ratio |"
+    )
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for row in rows:
         print(

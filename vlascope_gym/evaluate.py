@@ -11,8 +11,14 @@ baseline, calibrates the conformal alarm, and writes into REPORT:
   *.png             ROC curves at steps 30 and 60, ROC-AUC against step, per-type
                     failure rates, example risk curves per type, step-60 reliability
 
+With ``--baselines actprobe,safe-mlp,safe-lstm`` (or ``all``) it also retrains the
+baselines on the same folds and adds the paper's Table risk_baselines (ROC-AUC at steps 30
+and 60, mean ± std over seeds, and streaming latency, which differs between reruns) and a
+line per baseline in the ROC-AUC plot.
+
 Example:
     vlascope evaluate rollouts/ --out report/
+    vlascope evaluate rollouts/ --out report/ --baselines all --baseline-epochs 50
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import tempfile
 from pathlib import Path
 
 from vlascope_gym import store_commands
+from vlascope_gym.baselines import harness as baseline_harness
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="Markdown to put at the top of report.md (e.g. how the data was collected)",
     )
+    baseline_harness.add_arguments(parser)
 
 
 def write_text(path: Path, text: str) -> None:
@@ -76,11 +84,12 @@ def run(args: argparse.Namespace) -> int:
         if args.memory_budget_mb < 1:
             raise InputError(f"--memory-budget-mb must be >= 1, got {args.memory_budget_mb}")
         header = args.header.read_text() if args.header is not None else ""
+        baselines = baseline_harness.check_arguments(args)
     except (InputError, ValueError, OSError) as err:
         return store_commands.fail("evaluate", str(err))
 
     def work(ds):
-        return evaluation.run_evaluation(
+        ev = evaluation.run_evaluation(
             ds,
             s.model,
             alpha=s.alpha,
@@ -88,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
             progress=True,
             memory_budget=args.memory_budget_mb << 20,
         )
+        if baselines is not None:
+            baseline_harness.run(ds, baselines, ev.results, ev.timing, method_template=s.model)
+        return ev
 
     try:
         ev = store_commands.fit_on_store(s, work)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -627,3 +628,47 @@ def test_roc_auc_plot_has_a_line_per_baseline(rollouts, tmp_path):
     path = tmp_path / "roc.png"
     ax.figure.savefig(path)
     assert path.stat().st_size > 1000
+
+
+# -- vlascope evaluate --baselines -------------------------------------------------------
+
+
+def test_evaluate_cli_with_baselines(tmp_path, capsys):
+    from store_builders import N_COMPONENTS, run_cli, small_rollouts, write_store
+
+    store = write_store(tmp_path / "store", small_rollouts())
+    out = tmp_path / "report"
+    argv = ["evaluate", str(store), "--out", str(out), "--n-components", str(N_COMPONENTS)]
+    rc, _, err = run_cli(
+        [
+            *argv,
+            "--baselines",
+            "actprobe,logistic-type",
+            "--baseline-seeds",
+            "0",
+            "1",
+            "--baseline-epochs",
+            "2",
+        ],
+        capsys,
+    )
+    assert rc == 0, err
+    report = json.loads((out / "report.json").read_text())
+    rows = {b["name"]: b for b in report["baselines"]}
+    assert set(rows) == {"actprobe", "logistic-type"}
+    proto = report["baseline_protocol"]
+    assert proto["settings"]["seeds"] == [0, 1] and proto["settings"]["epochs"] == 2
+    per_seed = proto["baselines"]["actprobe"]["roc_auc"]["60"]["per_seed"]
+    assert len(per_seed) == 2 and rows["actprobe"]["roc_auc"]["60"] == pytest.approx(
+        np.mean(per_seed)
+    )
+    assert rows["actprobe"]["latency_ms"]["30"] > 0
+    assert report["method_latency_ms"]["60"] > 0
+    md = (out / "report.md").read_text()
+    assert "## Failure-risk baselines" in md and "| ActProbe |" in md
+    assert "no recorded env actions" in err  # synthetic stores hold no env actions
+
+    rc, _, err = run_cli([*argv, "--baselines", "actprobe,safe"], capsys)
+    assert rc == 2 and "unknown baseline 'safe'" in err and "Traceback" not in err
+    rc, _, err = run_cli([*argv, "--baselines", "all", "--baseline-epochs", "0"], capsys)
+    assert rc == 2 and "--baseline-epochs must be >= 1" in err

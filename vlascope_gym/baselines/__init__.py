@@ -3,8 +3,14 @@
 - :class:`ActProbe`, :class:`SafeMLP`, :class:`SafeLSTM`: the paper's neural baselines
   (PyTorch; the ``vla`` extra). Imported lazily, so ``import vlascope_gym.baselines``
   works without torch and only using one of them needs it.
+- :class:`ContextLogistic`: the logistic context baselines (actions; + instruction;
+  + predicted type).
 - :class:`CosineNearestNeighbourOOD`: the ID-only cosine 1-NN OOD detector.
-- :class:`InstructionEncoder`: the offline instruction embedding they share.
+- :class:`InstructionEncoder`: the offline instruction embedding ActProbe and the
+  instruction-context baseline share.
+- :func:`evaluate_baselines`: the paper's protocol (leave-one-task-out, inner selection
+  on one task by step-60 ROC-AUC, refit, several seeds), by name from :data:`BASELINES`;
+  :func:`measure_latency`: scoring latency at fixed steps.
 
 Every failure predictor has ``fit(rollouts)`` (returns self), ``predict_rollout(rollout)``
 (offline per-step scores) and ``session(...).update(command, representation, action=None)``
@@ -15,31 +21,51 @@ from __future__ import annotations
 
 import importlib
 
-from vlascope_gym.baselines.cosine_nn import CosineNearestNeighbourOOD, cosine_nn_cross_validate
-from vlascope_gym.baselines.session import BaselineSession
-from vlascope_gym.baselines.text import InstructionEncoder
-
-_NEURAL = {
-    "ActProbe": "vlascope_gym.baselines.actprobe",
-    "SafeMLP": "vlascope_gym.baselines.safe",
-    "SafeLSTM": "vlascope_gym.baselines.safe",
+# Every name loads on first use (PEP 562): importing the package, or a light submodule
+# such as ``baselines.registry`` for ``vlascope --help``, pulls in neither scikit-learn
+# nor torch. The torch-backed classes raise an ImportError that says how to install it.
+_EXPORTS = {
+    "ActProbe": "actprobe",
+    "SafeMLP": "safe",
+    "SafeLSTM": "safe",
+    "ContextLogistic": "logistic",
+    "CosineNearestNeighbourOOD": "cosine_nn",
+    "cosine_nn_cross_validate": "cosine_nn",
+    "InstructionEncoder": "text",
+    "MethodScorer": "latency",
+    "measure_latency": "latency",
+    "BaselineReport": "protocol",
+    "evaluate_baselines": "protocol",
+    "BASELINES": "registry",
+    "parse_baselines": "registry",
+    "BaselineSession": "session",
 }
 
 
 def __getattr__(name: str):
-    # The torch-backed classes load on first use; the ImportError for a missing torch
-    # (raised by baselines.neural) says how to install it.
-    if name in _NEURAL:
-        return getattr(importlib.import_module(_NEURAL[name]), name)
+    if name in _EXPORTS:
+        module = importlib.import_module(f"{__name__}.{_EXPORTS[name]}")
+        return getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])
+
+
 __all__ = [
+    "BASELINES",
     "ActProbe",
+    "BaselineReport",
     "BaselineSession",
+    "ContextLogistic",
     "CosineNearestNeighbourOOD",
     "InstructionEncoder",
+    "MethodScorer",
     "SafeLSTM",
     "SafeMLP",
     "cosine_nn_cross_validate",
+    "evaluate_baselines",
+    "measure_latency",
+    "parse_baselines",
 ]

@@ -168,7 +168,10 @@ def train_network(
         order = torch.randperm(len(data), generator=generator)
         losses = []
         for start in range(0, len(data), batch_size):
-            batch = data.subset(order[start : start + batch_size])
+            # One batch holding every rollout needs no shuffled copy (SAFE's batch of 512
+            # usually does): the losses are sums over rollouts, indifferent to their order.
+            whole = batch_size >= len(data)
+            batch = data if whole else data.subset(order[start : start + batch_size])
             loss = loss_fn(net, batch)
             optimizer.zero_grad()
             loss.backward()

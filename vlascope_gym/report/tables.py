@@ -242,14 +242,22 @@ def baseline_table(r: dict) -> str:
     curve = r["curves"]["roc_auc_by_step"]
     method = dict(zip(curve["steps"], curve["roc_auc"], strict=True))
     cells = ["**VLA-Scope**"]
+    method_ms = r.get("method_latency_ms") or {}
     for k in steps:
-        cells += [auc(method.get(int(k), (by_step.get(int(k)) or {}).get("roc_auc"))), "n/a"]
+        ms = method_ms.get(k)
+        cells += [
+            auc(method.get(int(k), (by_step.get(int(k)) or {}).get("roc_auc"))),
+            "n/a" if ms is None else f"{ms:.3f}",
+        ]
     rows.append(cells)
     header = ["Method", "ROC-AUC @30", "Latency @30 (ms)", "ROC-AUC @60", "Latency @60 (ms)"]
     note = (
         "Baselines retrained on the same rollouts and outer task splits (mean ± std over "
-        "seeds where they are seeded); latency is the median streaming cost per step. The "
-        "method's latency is measured by `benchmarks/scoring_latency.py`, not here."
+        "seeds where they are seeded). Latency: median CPU time of the k-th streaming "
+        "update of one rollout (warm, inputs and models in memory), the method's session "
+        "and each baseline's session timed the same way on the same held-out cases "
+        "(`vlascope_gym.baselines.latency`); `benchmarks/baseline_latency.py` also times "
+        "recomputing from scratch."
     )
     return _table(header, rows) + "\n\n" + note
 

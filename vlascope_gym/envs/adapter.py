@@ -371,11 +371,6 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
                 f"characters; got {len(instruction)} characters" + (f", with {bad}" if bad else "")
             )
 
-    def set_instruction(self, instruction: str) -> None:
-        """Change the instruction shown in observations (a language shift's entry point)."""
-        self._check_instruction(instruction)
-        self.instruction = instruction
-
     # ------------------------------------------------------------ rendering
     def _ensure_renderer(self) -> None:
         if self.sim._render_context_offscreen is None:

@@ -11,7 +11,7 @@ import pytest
 from vlascope_gym.scoring import VLAScope, make_synthetic_rollouts
 from vlascope_gym.scoring.validation import cross_validate, cross_validate_variants
 
-DATA = dict(n_tasks=4, n_id=6, n_ood=3, d_model=16, d_h=32, budget=70, seed=3, shift_strength=2.0)
+DATA = dict(n_tasks=4, n_id=5, n_ood=2, d_model=16, d_h=32, budget=60, seed=3, shift_strength=2.0)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +64,21 @@ def test_memory_budget_changes_passes_not_results(rollouts, together):
         _same_predictions(together[name], one_pass[name])
 
 
+def test_worker_processes_change_nothing_but_speed(rollouts, together):
+    parallel = cross_validate_variants(
+        rollouts, VARIANTS, checkpoints=(10, 30), gated_step=30, n_jobs=2, return_models=True
+    )
+    for name in VARIANTS:
+        _same_predictions(together[name], parallel[name])
+    model = parallel["full"].models[1]
+    r = next(r for r in rollouts if r.task_id == 1 and r.is_ood and r.T > 20)
+    pred = next(p for p in parallel["full"].predictions if p.rollout_id == r.rollout_id)
+    np.testing.assert_allclose(
+        model.predict_risk(r, pred.predicted_type)[9 : r.T - 1], pred.risks[9 : r.T - 1]
+    )
+    assert model.training_summary_["n_rollouts"] == sum(x.task_id != 1 for x in rollouts)
+
+
 def test_variants_differ_where_their_inputs_do(together):
     full, no_rep = together["full"], together["no_rep"]
     assert [p.ood_score for p in full.predictions] == [p.ood_score for p in no_rep.predictions]
@@ -94,3 +109,5 @@ def test_variants_must_share_the_characterizer(rollouts):
         cross_validate_variants(rollouts, {})
     with pytest.raises(TypeError, match="expected VLAScope"):
         cross_validate_variants(rollouts, {"a": object()})
+    with pytest.raises(ValueError, match="n_jobs must be a positive integer"):
+        cross_validate(rollouts, VLAScope(n_components=4), checkpoints=(10,), n_jobs=0)

@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
             alarm_steps=s.alarm_steps,
             progress=True,
             memory_budget=args.memory_budget_mb << 20,
+            n_jobs=args.jobs,
         )
         if baselines is not None:
             baseline_harness.run(ds, baselines, ev.results, ev.timing, method_template=s.model)

@@ -8,6 +8,7 @@ the same clear message from both, and neither prints a traceback for it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from collections.abc import Callable
@@ -46,6 +47,13 @@ def add_arguments(parser: argparse.ArgumentParser, out_help: str, out_metavar: s
         "--seed", type=int, default=0, help="random_state of the PCA and LIBLINEAR (default 0)"
     )
     parser.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="worker processes for the independent fits (default: 2, or 1 on one core); "
+        "each needs a few hundred MB at the paper's scale",
+    )
+    parser.add_argument(
         "--strict", action="store_true", help="stop at the first invalid rollout file"
     )
 
@@ -81,9 +89,11 @@ def setup(command: str, args: argparse.Namespace) -> Setup:
     """
     from vlascope_gym.scoring import VLAScope
     from vlascope_gym.scoring.conformal import check_alpha, check_steps
+    from vlascope_gym.scoring.crossfit import check_n_jobs
     from vlascope_gym.store_input import InputError, describe_skipped, open_store
 
     model = VLAScope(n_components=args.n_components, random_state=args.seed)
+    check_n_jobs(args.jobs)
     alpha = check_alpha(args.alpha)
     steps = check_steps(args.alarm_steps or (model.k_min, 60), model.k_min)
     if args.out.exists() and not args.out.is_dir():

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     def work(ds):
         stages = tqdm(_STAGES, desc="train", unit="stage")
         stages.set_postfix_str(_STAGES[0])
-        cv = scoring.cross_validate(ds, model, progress=True)
+        cv = scoring.cross_validate(ds, model, progress=True, n_jobs=args.jobs)
         stages.update()
         stages.set_postfix_str(_STAGES[1])
         fitted = scoring.VLAScope(**{**model.get_params(), "verbose": True}).fit(ds)

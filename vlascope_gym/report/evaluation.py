@@ -179,6 +179,7 @@ def run_evaluation(
     gated_step: int = 60,
     progress: bool = False,
     memory_budget: int | None = None,
+    n_jobs: int = 1,
 ) -> Evaluation:
     """Cross-validate the method and its variants on ``rollouts`` and tabulate the results.
 
@@ -189,6 +190,7 @@ def run_evaluation(
         alpha, alarm_steps: the conformal alarm (``alarm_steps`` defaults to
             ``(k_min, 60)``).
         memory_budget: bytes of projected representations held at once.
+        n_jobs: worker processes for the independent fits.
     """
     model = VLAScope() if model is None else model
     alarm_steps = tuple(alarm_steps or (model.k_min, 60))
@@ -205,6 +207,8 @@ def run_evaluation(
         progress_fractions=progress_fractions,
         gated_step=gated_step,
         progress=progress,
+        n_jobs=n_jobs,
+        release_prepared=True,
         **kw,
     )
     timing["cross_validation"] = time.perf_counter() - start - timing["read"]

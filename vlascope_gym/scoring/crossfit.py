@@ -17,21 +17,31 @@ the variants share:
   each one's steps through the representation transforms of many (fold, variant) jobs
   in a single matrix product, as many jobs per pass as fit in ``memory_budget`` bytes.
 
+The independent fits (inner type classifiers, Module 1 per fold, risk classifiers) run
+in ``n_jobs`` forked worker processes, which read the prepared collection from the
+parent's memory and send back only fitted estimators; BLAS runs single-threaded inside
+them. The PCA fits stay in the parent (each needs about 1 GB at the paper's scale, and
+BLAS already spreads them over the cores), as does the projection pass.
+
 Each fold model is the model ``clone(variant).fit_prepared(prep, train)`` produces: the
 same estimators fitted on the same rows in the same order (tested against a direct fit).
-The one difference is rounding: BLAS chooses its kernels by matrix shape, so a block of
-the bulk product can differ from the product with one projection in the last bit, and
-risks agree to about 1e-15 rather than bit for bit.
+The one difference is rounding: BLAS chooses its kernels by matrix shape (and thread
+count), so a block of the bulk product can differ from the product with one projection
+in the last bit, and risks agree to about 1e-15 rather than bit for bit. A rerun with the
+same ``n_jobs`` gives the same bits.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 from sklearn.base import clone
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from vlascope_gym.scoring.characterizer import type_probabilities
@@ -82,6 +92,12 @@ def check_shared_params(variants: Mapping[str, VLAScope]) -> VLAScope:
     return first
 
 
+def check_n_jobs(n_jobs) -> int:
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, int) or n_jobs < 1:
+        raise ValueError(f"n_jobs must be a positive integer (worker processes), got {n_jobs!r}")
+    return n_jobs
+
+
 @dataclass
 class FoldFit:
     """One variant's model for one held-out task, with its held-out outputs.
@@ -122,11 +138,10 @@ class _Job:
     name: str
     fold: _Fold
     model: VLAScope
-    ct: object
-    features: RiskFeatures
-    elig: np.ndarray
-    elig_types: np.ndarray
-    caught: list[str] = field(default_factory=list)
+    ct: object = None
+    features: RiskFeatures | None = None
+    elig: np.ndarray | None = None
+    elig_types: np.ndarray | None = None
     seconds: float = 0.0
 
     @property
@@ -134,8 +149,58 @@ class _Job:
         return self.features.layout.use_representation
 
 
-def _scored(prep: PreparedRollouts, i: int, score_id: bool) -> bool:
-    return bool(prep.is_ood[i] or score_id)
+@dataclass
+class _RiskFit:
+    """What a worker sends back for one job: the risk half of the model, and its scores."""
+
+    pipeline: object
+    params: object
+    n_prefixes: int
+    caught: list[str]
+    risks: list[np.ndarray | None]
+    seconds: float
+
+
+# -- parallel map over forked workers ------------------------------------------------------
+
+# What the workers read: set by the parent right before it forks them (copy-on-write).
+_SHARED: dict = {}
+
+
+def _init_worker() -> None:
+    # One BLAS / OpenMP thread per worker: n_jobs workers already occupy the cores.
+    threadpool_limits(limits=1)
+
+
+def _call(args):
+    fn, item = args
+    return fn(item)
+
+
+def _parallel_map(fn: Callable, items: Sequence, n_jobs: int, bar, shared: dict) -> list:
+    """``[fn(x) for x in items]`` in order, on ``n_jobs`` forked processes (in-process for
+    one); ``shared`` is what ``fn`` reads from ``_SHARED``."""
+    _SHARED.clear()
+    _SHARED.update(shared)
+    try:
+        if n_jobs == 1 or len(items) <= 1:
+            out = []
+            for x in items:
+                out.append(fn(x))
+                bar.update()
+            return out
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(min(n_jobs, len(items)), initializer=_init_worker) as pool:
+            out = []
+            for result in pool.imap(_call, [(fn, x) for x in items]):
+                out.append(result)
+                bar.update()
+            return out
+    finally:
+        _SHARED.clear()
+
+
+# -- the stages ----------------------------------------------------------------------------
 
 
 def cross_fit(
@@ -145,6 +210,8 @@ def cross_fit(
     score_id: bool = False,
     progress: bool = False,
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
+    n_jobs: int = 1,
+    release_subsets: bool = False,
 ) -> dict[str, list[FoldFit]]:
     """Fit every variant on every leave-one-task-out fold of ``prep``.
 
@@ -155,17 +222,101 @@ def cross_fit(
         progress: progress bars over the stages.
         memory_budget: bytes of projected steps held at once; more passes over the
             representations when the jobs need more.
+        n_jobs: worker processes for the independent fits.
+        release_subsets: drop ``prep``'s PCA-fitting rows once the representation
+            transforms are fitted (frees memory; ``prep`` cannot fit them again).
 
     Returns:
         Per variant, its :class:`FoldFit` for each task in ascending order.
     """
     base = check_shared_params(variants)
+    n_jobs = check_n_jobs(n_jobs)
     tasks = np.unique(prep.tasks)
     if len(tasks) < 2:
         raise ValueError(
             f"leave-one-task-out needs rollouts of at least two tasks, got {tasks.tolist()}"
         )
-    folds = _fit_characterizers(prep, base, tasks, progress)
+    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs)
+    jobs = _fit_representations(prep, folds, variants, progress)
+    if release_subsets:
+        prep.subsets.clear()
+
+    done: dict[int, FoldFit] = {}
+    rep_jobs = [j for j in jobs if j.uses_representation]
+    plain = [j for j in jobs if not j.uses_representation]
+    bar = tqdm(total=len(jobs), desc="risk fits", disable=not progress)
+    shared = {"prep": prep, "jobs": plain, "projected": None, "score_id": score_id}
+    fits = _parallel_map(_risk_job, range(len(plain)), n_jobs, bar, shared)
+    for job, fit in zip(plain, fits, strict=True):
+        done[id(job)] = _assemble(prep, job, fit)
+    chunks = _chunks(prep, rep_jobs, score_id, memory_budget)
+    for n, chunk in enumerate(chunks, 1):
+        projected = _project(prep, chunk, score_id, progress, f"projecting {n}/{len(chunks)}")
+        shared = {"prep": prep, "jobs": chunk, "projected": projected, "score_id": score_id}
+        fits = _parallel_map(_risk_job, range(len(chunk)), n_jobs, bar, shared)
+        for job, fit in zip(chunk, fits, strict=True):
+            done[id(job)] = _assemble(prep, job, fit)
+        del projected, shared
+    bar.close()
+    results: dict[str, list[FoldFit]] = {name: [] for name in variants}
+    for job in jobs:
+        results[job.name].append(done[id(job)])
+    return results
+
+
+def _inner_rows(prep: PreparedRollouts, tasks) -> np.ndarray:
+    """The OOD rollouts of every task but ``tasks``, ascending: an inner split's rows."""
+    return np.flatnonzero(prep.is_ood & ~np.isin(prep.tasks, list(tasks)))
+
+
+def _inner_job(pair):
+    prep, base = _SHARED["prep"], _SHARED["base"]
+    with convergence_log("VLAScope.fit (inner type classifier)") as caught:
+        clf = base._fit_inner_type_classifier(prep, _inner_rows(prep, pair))
+    return clf, caught
+
+
+def _characterizer_job(task):
+    prep, base, cache = _SHARED["prep"], _SHARED["base"], _SHARED["cache"]
+    start = time.perf_counter()
+    train = np.flatnonzero(prep.tasks != task)
+    test = np.flatnonzero(prep.tasks == task)
+    module1 = clone(base)
+    with convergence_log("VLAScope.fit (characterizer)") as caught:
+        ood, types = module1._fit_characterizer(prep, train, cache)
+    # What predict_ood / predict_type_proba compute, before the risk model exists.
+    scores = module1.ood_classifier_.predict_proba(prep.z0[test])[:, 1]
+    probs = type_probabilities(module1.type_classifier_, prep.z0[test])
+    seconds = time.perf_counter() - start
+    return _Fold(int(task), train, test, module1, ood, types, scores, probs, caught, seconds)
+
+
+def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool, n_jobs: int) -> list:
+    """Module 1 of every fold; the inner type classifiers first, each once."""
+    cache: dict = {}
+    pairs = list(combinations(tasks.tolist(), 2)) if base.training_types == "predicted" else []
+    shared = {"prep": prep, "base": base}
+    bar = tqdm(total=len(pairs) + len(tasks), desc="characterizer fits", disable=not progress)
+    inner_caught: list[str] = []
+    # A pair whose inner split cannot be fitted (one shift type) is left to the fold,
+    # which raises the model's own error for it.
+    fittable = [p for p in pairs if len(set(prep.categories[_inner_rows(prep, p)])) >= 2]
+    bar.update(len(pairs) - len(fittable))
+    for pair, (clf, caught) in zip(
+        fittable, _parallel_map(_inner_job, fittable, n_jobs, bar, shared), strict=True
+    ):
+        cache[_inner_rows(prep, pair).tobytes()] = clf
+        inner_caught += caught
+    shared = {"prep": prep, "base": base, "cache": cache}
+    folds = _parallel_map(_characterizer_job, tasks.tolist(), n_jobs, bar, shared)
+    bar.close()
+    for fold in folds:
+        fold.caught = sorted(set(fold.caught + inner_caught))
+    return folds
+
+
+def _fit_representations(prep, folds, variants, progress: bool) -> list[_Job]:
+    """Per (fold, variant): the model with the fold's Module 1 and its fitted ``S_h``/PCA."""
     jobs = []
     bar = tqdm(total=len(folds) * len(variants), desc="representation fits", disable=not progress)
     for fold in folds:
@@ -174,63 +325,18 @@ def cross_fit(
             model = clone(template)
             for attr in _MODULE1_ATTRIBUTES:
                 setattr(model, attr, getattr(fold.module1, attr))
-            elig, elig_types = model._risk_training_set(prep, fold.ood, fold.types)
-            ct, features = model._fit_representation(prep, elig, elig_types)
-            job = _Job(name, fold, model, ct, features, elig, elig_types)
+            job = _Job(name, fold, model)
+            job.elig, job.elig_types = model._risk_training_set(prep, fold.ood, fold.types)
+            job.ct, job.features = model._fit_representation(prep, job.elig, job.elig_types)
             job.seconds = time.perf_counter() - start
             jobs.append(job)
             bar.update()
     bar.close()
-
-    results: dict[str, list[FoldFit]] = {name: [] for name in variants}
-    done: dict[int, FoldFit] = {}
-    rep_jobs = [j for j in jobs if j.uses_representation]
-    plain = [j for j in jobs if not j.uses_representation]
-    bar = tqdm(total=len(jobs), desc="risk fits", disable=not progress)
-    for job in plain:
-        done[id(job)] = _finish(prep, job, None, score_id)
-        bar.update()
-    chunks = _chunks(prep, rep_jobs, score_id, memory_budget)
-    for n, chunk in enumerate(chunks, 1):
-        projected = _project(prep, chunk, score_id, progress, f"projecting {n}/{len(chunks)}")
-        for job, P in zip(chunk, projected, strict=True):
-            done[id(job)] = _finish(prep, job, P, score_id)
-            bar.update()
-        del projected
-    bar.close()
-    for job in jobs:
-        results[job.name].append(done[id(job)])
-    return results
+    return jobs
 
 
-def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool) -> list[_Fold]:
-    cache: dict = {}
-    folds = []
-    for task in tqdm(tasks, desc="characterizer folds", disable=not progress):
-        start = time.perf_counter()
-        train = np.flatnonzero(prep.tasks != task)
-        test = np.flatnonzero(prep.tasks == task)
-        module1 = clone(base)
-        with convergence_log("VLAScope.fit (characterizer)") as caught:
-            ood, types = module1._fit_characterizer(prep, train, cache)
-        # What predict_ood / predict_type_proba compute, before the risk model exists.
-        scores = module1.ood_classifier_.predict_proba(prep.z0[test])[:, 1]
-        probs = type_probabilities(module1.type_classifier_, prep.z0[test])
-        folds.append(
-            _Fold(
-                int(task),
-                train,
-                test,
-                module1,
-                ood,
-                types,
-                scores,
-                probs,
-                caught,
-                time.perf_counter() - start,
-            )
-        )
-    return folds
+def _scored(prep: PreparedRollouts, i: int, score_id: bool) -> bool:
+    return bool(prep.is_ood[i] or score_id)
 
 
 def _scored_rows(prep: PreparedRollouts, k_min: int, score_id: bool) -> np.ndarray:
@@ -277,21 +383,20 @@ def _project(prep, chunk: list[_Job], score_id: bool, progress: bool, desc: str)
     return out
 
 
-def _finish(prep, job: _Job, projected, score_id: bool) -> FoldFit:
-    """Fit the job's risk classifier, complete its model, score its held-out rollouts."""
+def _risk_job(j: int) -> _RiskFit:
+    """Fit job ``j``'s risk classifier and score its held-out rollouts (in a worker)."""
+    prep, job, score_id = _SHARED["prep"], _SHARED["jobs"][j], _SHARED["score_id"]
+    projected = _SHARED["projected"][j] if _SHARED["projected"] is not None else None
     start = time.perf_counter()
     model, fold = job.model, job.fold
     with convergence_log("VLAScope.fit") as caught:
         n_prefixes = model._fit_risk_classifier(
             prep, job.ct, job.features, job.elig, job.elig_types, projected
         )
-    seconds = job.seconds + fold.seconds + time.perf_counter() - start
-    model._finish_fit(prep, fold.train, fold.ood, n_prefixes, fold.caught + caught, start)
-    model.training_summary_["fit_seconds"] = round(seconds, 3)
     features = model.risk_params_.features
     k_min = model.k_min
     risks: list[np.ndarray | None] = []
-    for j, i in enumerate(fold.test):
+    for jj, i in enumerate(fold.test):
         if not _scored(prep, i, score_id):
             risks.append(None)
             continue
@@ -299,10 +404,28 @@ def _finish(prep, job: _Job, projected, score_id: bool) -> FoldFit:
         r = np.full(T, np.nan)
         if T > k_min:
             P = projected[int(i)] if features.layout.use_representation else None
-            type_index = int(np.argmax(fold.probs[j]))
+            type_index = int(np.argmax(fold.probs[jj]))
             X = features.from_projected_steps(type_index, prep.actions[i], P)
             r[k_min - 1 : T - 1] = model.predict_risk_features(X)[:-1]
         risks.append(r)
+    return _RiskFit(
+        model.risk_pipeline_,
+        model.risk_params_,
+        n_prefixes,
+        caught,
+        risks,
+        time.perf_counter() - start,
+    )
+
+
+def _assemble(prep, job: _Job, fit: _RiskFit) -> FoldFit:
+    """Complete the job's model with the worker's risk half."""
+    model, fold = job.model, job.fold
+    model.risk_pipeline_, model.risk_params_ = fit.pipeline, fit.params
+    seconds = fold.seconds + job.seconds + fit.seconds
+    caught = fold.caught + fit.caught
+    model._finish_fit(prep, fold.train, fold.ood, fit.n_prefixes, caught, time.perf_counter())
+    model.training_summary_["fit_seconds"] = round(seconds, 3)
     return FoldFit(
         task=fold.task,
         n_train=len(fold.train),
@@ -310,6 +433,6 @@ def _finish(prep, job: _Job, projected, score_id: bool) -> FoldFit:
         test=fold.test,
         ood_scores=fold.scores,
         type_probs=fold.probs,
-        risks=risks,
+        risks=fit.risks,
         seconds=seconds,
     )

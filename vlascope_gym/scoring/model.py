@@ -326,14 +326,19 @@ class VLAScope(BaseEstimator):
                     "type, the type classifier needs two"
                 )
             rows = ood[~held]
-            key = rows.tobytes()
-            clf = None if cache is None else cache.get(key)
+            clf = None if cache is None else cache.get(rows.tobytes())
             if clf is None:
-                clf = self._type_classifier(prep.z0_dim // 2).fit(prep.z0[rows], true[~held])
+                clf = self._fit_inner_type_classifier(prep, rows)
                 if cache is not None:
-                    cache[key] = clf
+                    cache[rows.tobytes()] = clf
             predicted[held] = type_probabilities(clf, prep.z0[ood[held]]).argmax(axis=1)
         return predicted
+
+    def _fit_inner_type_classifier(self, prep: PreparedRollouts, rows: np.ndarray) -> Pipeline:
+        """The type classifier of an inner split, on the OOD rollouts ``rows`` (ascending
+        indices; ``rows.tobytes()`` is its key in an inner cache)."""
+        labels = type_indices(prep.categories[rows])
+        return self._type_classifier(prep.z0_dim // 2).fit(prep.z0[rows], labels)
 
     def _risk_layout(self, d_h: int) -> RiskLayout:
         return RiskLayout.from_params(self.features, self.action_groups, d_h, self.n_components)

@@ -305,6 +305,7 @@ def cross_validate(
     score_id: bool = False,
     return_models: bool = False,
     progress: bool = False,
+    n_jobs: int = 1,
 ) -> CVReport:
     """Leave-one-task-out cross-validation of ``model`` (default: the paper's ``VLAScope()``).
 
@@ -318,6 +319,8 @@ def cross_validate(
         score_id: also compute per-step risks for in-distribution rollouts.
         return_models: keep each fold's fitted model in ``report.models``.
         progress: show progress bars over the stages.
+        n_jobs: worker processes for the independent fits (see
+            :mod:`vlascope_gym.scoring.crossfit`).
     """
     model = VLAScope() if model is None else model
     reports = cross_validate_variants(
@@ -329,6 +332,7 @@ def cross_validate(
         score_id=score_id,
         return_models=return_models,
         progress=progress,
+        n_jobs=n_jobs,
     )
     return reports["model"]
 
@@ -361,6 +365,8 @@ def cross_validate_variants(
     return_models: bool = False,
     progress: bool = False,
     memory_budget: int = DEFAULT_MEMORY_BUDGET,
+    n_jobs: int = 1,
+    release_prepared: bool = False,
 ) -> dict[str, CVReport]:
     """:func:`cross_validate` of several variants of the model on the same folds.
 
@@ -375,6 +381,10 @@ def cross_validate_variants(
         rollouts: the collection, or the result of :func:`prepare_variants` on it.
         variants: unfitted templates by name; the result has the same keys.
         memory_budget: bytes of projected representations held at once.
+        n_jobs: worker processes for the independent fits.
+        release_prepared: when ``rollouts`` is prepared, free its PCA-fitting rows once
+            used (it cannot serve another cross-validation then; always done when the
+            rollouts are prepared here).
         Others: as for :func:`cross_validate`.
     """
     base = check_shared_params(variants)
@@ -395,8 +405,15 @@ def cross_validate_variants(
             )
     else:
         prep = prepare_variants(rollouts, variants, progress=progress)
+        release_prepared = True
     fits = cross_fit(
-        prep, variants, score_id=score_id, progress=progress, memory_budget=memory_budget
+        prep,
+        variants,
+        score_id=score_id,
+        progress=progress,
+        memory_budget=memory_budget,
+        n_jobs=n_jobs,
+        release_subsets=release_prepared,
     )
     reports = {}
     for name, template in variants.items():

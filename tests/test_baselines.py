@@ -633,6 +633,7 @@ def test_roc_auc_plot_has_a_line_per_baseline(rollouts, tmp_path):
 # -- vlascope evaluate --baselines -------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_evaluate_cli_with_baselines(tmp_path, capsys):
     from store_builders import N_COMPONENTS, run_cli, small_rollouts, write_store
 

@@ -11,6 +11,7 @@ from typing import Any
 
 from vlascope_gym.agents.base import AgentStep, VLAAgent
 from vlascope_gym.agents.oracle import OracleAgent
+from vlascope_gym.agents.scripted import ScriptedAgent
 
 # name -> module, imported on first attribute access (these need torch + transformers).
 _TORCH_EXPORTS = {
@@ -38,4 +39,4 @@ def __dir__() -> list[str]:
     return sorted([*globals(), *_TORCH_EXPORTS])
 
 
-__all__ = ["AgentStep", "OpenVLAAgent", "OracleAgent", "TinyVLA", "VLAAgent"]
+__all__ = ["AgentStep", "OpenVLAAgent", "OracleAgent", "ScriptedAgent", "TinyVLA", "VLAAgent"]

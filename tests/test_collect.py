@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -175,13 +176,14 @@ def test_kill_9_then_resume_with_other_workers_gives_the_same_store(reference, t
     store = tmp_path / "store"
     cmd = [sys.executable, "-m", "vlascope_gym.cli", "collect", *SMALL, "--out", str(store),
            "--workers", "2"]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
-    try:
+    log = tmp_path / "progress.txt"
+    with open(log, "w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    try:  # kill once the progress bar says a rollout is done (it moves per episode)
         deadline = time.monotonic() + 300
-        while not list(store.glob("*.h5")) and proc.poll() is None:
-            assert time.monotonic() < deadline, "the collection wrote nothing in 300 s"
+        while not re.search(r"rollouts: +\d+%.*\b[1-3]/4\b", log.read_text()):
+            assert proc.poll() is None, f"the collection ended early:\n{log.read_text()}"
+            assert time.monotonic() < deadline, "no rollout reported in 300 s"
             time.sleep(0.05)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)

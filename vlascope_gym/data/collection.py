@@ -374,7 +374,7 @@ def collect(
 
 def _run_pool(config: CollectConfig, pending: list, workers: int, record) -> None:
     import multiprocessing
-    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn, not fork: MuJoCo's GL contexts and torch's threads do not survive a fork.
     context = multiprocessing.get_context("spawn")
@@ -383,11 +383,10 @@ def _run_pool(config: CollectConfig, pending: list, workers: int, record) -> Non
     ) as pool:
         # One episode per call, so progress is reported as each ends. The pool hands calls
         # out in submission order, i.e. by task, so each worker still reuses its scene envs.
-        futures = {pool.submit(_run_spec, spec) for spec in pending}
+        futures = [pool.submit(_run_spec, spec) for spec in pending]
         try:
-            while futures:
-                finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
-                record([f.result() for f in finished])  # a worker's exception stops it all
+            for future in as_completed(futures):
+                record([future.result()])  # a worker's exception stops the collection
         except BaseException:
             for future in futures:
                 future.cancel()

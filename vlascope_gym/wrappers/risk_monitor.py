@@ -200,6 +200,7 @@ class RiskMonitorWrapper(gym.Wrapper):
             the gate did not admit the rollout).
         alarm_threshold: the risk threshold in use (None without an alarm).
         alarm_steps: ``(first, last)`` steps at which the alarm is armed.
+        alarm_config: the alarm's description (for ``"conformal"``, the manifest's entry).
     """
 
     def __init__(

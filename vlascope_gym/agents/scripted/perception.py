@@ -293,7 +293,13 @@ class Perception:
         box_pixels = []
         for rows, cols in self._components(red & ~robot, 6):
             u0, u1, v0, v1 = cols.min(), cols.max() + 1, rows.min(), rows.max() + 1
-            if dark[v0:v1, u0:u1].mean() > 0.25:
+            # Rings lie on the glass, which shows dark inside them and on both sides; a bowl
+            # standing on the box darkens the box's outline, but the table beside it is light.
+            w = max(2, (u1 - u0) // 4)
+            left = dark[v0:v1, max(0, u0 - w) : u0]
+            right = dark[v0:v1, u1 : u1 + w]
+            sides = min(left.mean() if left.size else 0.0, right.mean() if right.size else 0.0)
+            if dark[v0:v1, u0:u1].mean() > 0.25 and sides > 0.4:
                 rings[rows, cols] = True
             else:
                 box_pixels.append((rows, cols))
@@ -329,18 +335,16 @@ class Perception:
         return self._blob(frows, fcols, _BOX_CENTROID_HEIGHT, robot), rings, outline
 
     def _find_stove(self, dark, rings, robot) -> Blob | None:
-        """The dark glass that holds the red rings; its centre from the glass's extent."""
+        """The dark glass that holds the red rings (the rings may cut it in pieces: all
+        pieces they touch); its centre from the glass's near edge and its two sides."""
         if not rings.any():
             return None
         grown = cv2.dilate(rings.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=2) > 0
-        best = None
-        for rows, cols in self._components(dark & ~robot, 40):
-            overlap = grown[rows, cols].sum()
-            if overlap and (best is None or overlap > best[0]):
-                best = (overlap, rows, cols)
-        if best is None:
+        pieces = [(r, c) for r, c in self._components(dark & ~robot, 10) if grown[r, c].any()]
+        if not pieces:
             return None
-        _, rows, cols = best
+        rows = np.concatenate([r for r, _ in pieces] + [np.nonzero(rings)[0]])
+        cols = np.concatenate([c for _, c in pieces] + [np.nonzero(rings)[1]])
         pts = self.camera.back_project(np.stack([cols + 0.5, rows + 0.5], 1), prior.STOVE_TOP)
         x_near = np.nanpercentile(pts[:, 0], 98)
         y_lo, y_hi = np.nanpercentile(pts[:, 1], [2, 98])

@@ -1,0 +1,270 @@
+"""Success rates of the scripted agent on the built-in scene: in distribution and per shift.
+
+Rows: ``id`` and the seven shift types; columns: the levels 1-5 (``id`` has one column).
+Each cell is ``rate (successes/episodes)``. In distribution every task runs every initial
+state ``0 .. --inits - 1``; each (shift type, level) cell runs ``--shifted`` episodes spread
+evenly over the tasks (episode ``j``: task ``tasks[j % n]``, initial state
+``(j // n) % --inits``), each with its own reset seed, so the shift's parameters differ
+between episodes. Every episode depends only on its spec, so the table does not depend on
+``--workers`` or on the order episodes finish in.
+
+It also reports the agent's cost per step (its ``act``, median over all steps) and the
+env's (render and physics), and writes the table as Markdown and the rates per level as a
+PNG plot.
+
+Cost: an episode is up to 220 steps; at 256 px one step is about 0.1 s on an idle core
+(render ~70 ms, physics ~10 ms, the agent ~20 ms), so the full table (100 in-distribution
+episodes and 35 * --shifted shifted ones) at 256 px with --shifted 20 is about 800
+episodes, 2-4 hours on two cores. ``--dry-run`` prints the plan and this estimate.
+
+    python benchmarks/scripted_agent_rates.py [--tasks 0-9] [--inits 10] [--shifted 20]
+        [--types all] [--workers 2] [--camera-size 256] [--out benchmarks/results/...md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import sys
+import time
+import zlib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+_STEP_SECONDS_256 = 0.12  # per step on an idle core at 256 px, for --dry-run's estimate
+_MEAN_STEPS = 150  # successes take ~100-150 steps, failures 220
+
+
+@dataclass(frozen=True)
+class Episode:
+    task_id: int
+    init_state_id: int
+    type: str
+    level: int | None
+    seed: int
+
+
+@dataclass
+class Outcome:
+    episode: Episode
+    success: bool
+    steps: int
+    act_ms: list[float]
+    env_ms: list[float]
+
+
+def plan(
+    tasks: list[int], inits: int, shifted: int, types: tuple[str, ...], levels: tuple[int, ...]
+) -> list[Episode]:
+    """The episodes: ``id`` over tasks x initial states, then ``shifted`` per (type, level)."""
+    episodes = [Episode(t, i, "id", None, seed=i) for t in tasks for i in range(inits)]
+    for shift in types:
+        for level in levels:
+            for j in range(shifted):
+                seed = zlib.crc32(f"{shift}-{level}-{j}".encode())
+                task = tasks[j % len(tasks)]
+                init = (j // len(tasks)) % inits
+                episodes.append(Episode(task, init, shift, level, seed))
+    return episodes
+
+
+_ENVS: dict = {}
+_AGENT = None
+_CAMERA_SIZE = 256
+
+
+def _init(camera_size: int, agent_seed: int) -> None:
+    global _AGENT, _CAMERA_SIZE
+    import vlascope_gym  # noqa: F401  (registers the env id in this process)
+    from vlascope_gym.agents import ScriptedAgent
+
+    _AGENT = ScriptedAgent(seed=agent_seed)
+    _CAMERA_SIZE = camera_size
+
+
+def run_episode(episode: Episode) -> Outcome:
+    """One episode in this process (its scene env is kept for the next of the same task)."""
+    import gymnasium as gym
+
+    from vlascope_gym.perturb import make_shift
+
+    if episode.task_id not in _ENVS:
+        while len(_ENVS) >= 2:
+            _ENVS.pop(next(iter(_ENVS))).close()
+        _ENVS[episode.task_id] = gym.make(
+            "vlascope/LiberoSpatial-v0", task_id=episode.task_id, camera_size=_CAMERA_SIZE
+        )
+    env = make_shift(_ENVS[episode.task_id], episode.type, episode.level)
+    act_ms, env_ms = [], []
+    try:
+        obs, info = env.reset(seed=episode.seed, options={"init_state_id": episode.init_state_id})
+        _AGENT.reset()
+        done = False
+        while not done:
+            t0 = time.perf_counter()
+            action = _AGENT.act(obs).action
+            t1 = time.perf_counter()
+            obs, _, terminated, truncated, info = env.step(action)
+            env_ms.append(1000 * (time.perf_counter() - t1))
+            act_ms.append(1000 * (t1 - t0))
+            done = terminated or truncated
+    finally:
+        if hasattr(env, "detach"):  # the next episode reuses the scene env unshifted
+            env.detach()
+    return Outcome(episode, bool(info["success"]), int(info["step"]), act_ms, env_ms)
+
+
+def table(outcomes: list[Outcome], types: tuple[str, ...]) -> str:
+    """The Markdown table of success rates with counts."""
+    from vlascope_gym.perturb import LEVELS
+
+    def cell(selected: list[Outcome]) -> str:
+        if not selected:
+            return "-"
+        wins = sum(o.success for o in selected)
+        return f"{wins / len(selected):.0%} ({wins}/{len(selected)})"
+
+    lines = [
+        "| shift | " + " | ".join(f"level {lv}" for lv in LEVELS) + " | all levels |",
+        "| --- |" + " --- |" * (len(LEVELS) + 1),
+    ]
+    ident = [o for o in outcomes if o.episode.type == "id"]
+    lines.append("| id | " + cell(ident) + " |" + " |" * len(LEVELS))
+    for shift in types:
+        row = [o for o in outcomes if o.episode.type == shift]
+        cells = [cell([o for o in row if o.episode.level == lv]) for lv in LEVELS]
+        lines.append(f"| {shift} | " + " | ".join(cells) + f" | {cell(row)} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(outcomes: list[Outcome], types: tuple[str, ...], path: Path) -> None:
+    """Success rate against level, one line per shift type, the id rate as a dashed line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vlascope_gym.perturb import LEVELS
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    ident = [o.success for o in outcomes if o.episode.type == "id"]
+    if ident:
+        ax.axhline(np.mean(ident), color="k", ls="--", lw=1, label=f"id ({len(ident)} ep.)")
+    for shift in types:
+        rates = []
+        for lv in LEVELS:
+            sel = [o.success for o in outcomes if o.episode.type == shift and o.episode.level == lv]
+            rates.append(np.mean(sel) if sel else np.nan)
+        ax.plot(LEVELS, rates, marker="o", label=shift)
+    ax.set(xlabel="shift level", ylabel="success rate", ylim=(-0.03, 1.03), xticks=LEVELS)
+    ax.set_title("Scripted agent on the built-in LIBERO-Spatial scene")
+    ax.legend(fontsize=8, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _levels(text: str) -> tuple[int, ...]:
+    try:
+        levels = tuple(sorted({int(x) for x in text.split(",")}))
+    except ValueError:
+        levels = ()
+    if not levels or not set(levels) <= {1, 2, 3, 4, 5}:
+        raise argparse.ArgumentTypeError(f"levels must be a list of 1-5 like 1,3,5; got {text!r}")
+    return levels
+
+
+def main(argv: list[str] | None = None) -> int:
+    from vlascope_gym.collect import parse_tasks, parse_types
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", type=parse_tasks, default=list(range(10)), help="e.g. 0-9, 0,3")
+    p.add_argument("--inits", type=int, default=10, help="initial states per task (id)")
+    p.add_argument("--shifted", type=int, default=20, help="episodes per (type, level) cell")
+    p.add_argument("--types", type=parse_types, default=None, help="shift types, or 'all'")
+    p.add_argument("--levels", type=_levels, default=(1, 2, 3, 4, 5), help="e.g. 1,3,5")
+    p.add_argument("--workers", type=int, default=2, help="processes (1 or 2)")
+    p.add_argument("--camera-size", type=int, default=256)
+    p.add_argument("--agent-seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results/scripted_agent_rates.md"))
+    p.add_argument("--dry-run", action="store_true", help="print the plan and its cost only")
+    args = p.parse_args(argv)
+    from vlascope_gym.taxonomy import SHIFT_TYPES
+
+    types = args.types or SHIFT_TYPES
+    if not 1 <= args.workers <= 2:
+        p.error(f"--workers must be 1 or 2 (the machine has 2 cores); got {args.workers}")
+    if not 1 <= args.inits <= 50 or args.shifted < 0:
+        p.error("--inits must be in 1..50 and --shifted >= 0")
+    episodes = plan(args.tasks, args.inits, args.shifted, types, args.levels)
+    per_step = _STEP_SECONDS_256 * (args.camera_size / 256) ** 2 + 0.03
+    estimate = len(episodes) * _MEAN_STEPS * per_step / args.workers / 3600
+    print(
+        f"{len(episodes)} episodes ({sum(e.type == 'id' for e in episodes)} id, "
+        f"{args.shifted} per shifted cell) at {args.camera_size} px on {args.workers} "
+        f"worker(s): about {estimate:.1f} h on idle cores"
+    )
+    if args.dry_run:
+        return 0
+
+    from tqdm import tqdm
+
+    outcomes: list[Outcome] = []
+    start = time.perf_counter()
+    bar = tqdm(total=len(episodes), unit="ep", desc="episodes")
+    if args.workers == 1:
+        _init(args.camera_size, args.agent_seed)
+        for episode in episodes:
+            outcomes.append(run_episode(episode))
+            bar.update(1)
+            bar.set_postfix(success=f"{np.mean([o.success for o in outcomes]):.0%}")
+    else:
+        context = multiprocessing.get_context("spawn")  # MuJoCo's GL contexts do not fork
+        with ProcessPoolExecutor(
+            args.workers,
+            mp_context=context,
+            initializer=_init,
+            initargs=(args.camera_size, args.agent_seed),
+        ) as pool:
+            # By task, so that each worker reuses its scene envs.
+            by_task = sorted(episodes, key=lambda e: e.task_id)
+            for future in as_completed([pool.submit(run_episode, e) for e in by_task]):
+                outcomes.append(future.result())
+                bar.update(1)
+                bar.set_postfix(success=f"{np.mean([o.success for o in outcomes]):.0%}")
+    bar.close()
+    order = {e: i for i, e in enumerate(episodes)}
+    outcomes.sort(key=lambda o: order[o.episode])
+    hours = (time.perf_counter() - start) / 3600
+
+    md = table(outcomes, types)
+    act = np.concatenate([o.act_ms for o in outcomes])
+    env = np.concatenate([o.env_ms for o in outcomes])
+    cost = (
+        f"Cost per step (median over {len(act)} steps, {args.camera_size} px, {args.workers} "
+        f"worker(s) on a shared machine): agent act {np.median(act):.1f} ms, env step "
+        f"(render + physics) {np.median(env):.1f} ms; wall time {hours:.2f} h.\n"
+    )
+    header = (
+        f"Scripted agent (seed {args.agent_seed}) on vlascope/LiberoSpatial-v0 at "
+        f"{args.camera_size} px: tasks {args.tasks[0]}-{args.tasks[-1]}, in distribution "
+        f"{args.inits} initial states per task, {args.shifted} episodes per shifted "
+        f"(type, level) spread over the tasks. Cells: success rate (successes/episodes).\n"
+    )
+    print(md + "\n" + cost)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(header + "\n" + md + "\n" + cost)
+    plot(outcomes, types, args.out.with_suffix(".png"))
+    records = [{**asdict(o.episode), "success": o.success, "steps": o.steps} for o in outcomes]
+    args.out.with_suffix(".json").write_text(json.dumps(records, indent=1))
+    print(f"wrote {args.out}, {args.out.with_suffix('.png')}, {args.out.with_suffix('.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

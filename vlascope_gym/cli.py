@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("vlascope_gym.train", "fit the method on a rollout store, export the ONNX bundle"),
     "evaluate": ("vlascope_gym.evaluate", "the paper's evaluation of a store: tables and plots"),
     "collect": ("vlascope_gym.collect", "run the shift protocol, record every rollout"),
+    "bench": ("vlascope_gym.bench", "list or run the speed benchmarks of a source checkout"),
 }
 
 

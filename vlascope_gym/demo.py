@@ -1,151 +1,403 @@
-"""Run the built-in LIBERO-Spatial scene with the oracle agent and report what happened.
+"""Monitored episodes of the scripted agent on the built-in scene: the main job.
 
-For each task: the instruction, how many actions the oracle needed and whether it succeeded;
-a PNG of a few agentview frames of every episode goes to ``--out``. (This is the demo's first
-version; the monitored demo with OOD and failure-risk scores builds on it.)
+Needs nothing but the package: the built-in LIBERO-Spatial scene, the scripted agent (the
+stand-in for OpenVLA) and the VLA-Scope bundle shipped in the package (trained by
+scripts/build_builtin_bundle.sh on the built-in benchmark store, docs/benchmark/). It runs a
+handful of episodes, in distribution and under several shift types, each under
+RiskMonitorWrapper, and prints per episode the shift, the OOD score, the predicted type,
+the gate, the failure risk after 10, 30 and 60 actions and at the end, the conformal
+alarm and the outcome. The episodes come from the collection protocol with a seed other
+than the one the bundle was trained on, so the bundle has not seen them. It writes the risk
+curves (PNG), the first frame of each episode (PNG) and the table (Markdown and JSON) to
+--out.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 from pathlib import Path
+from typing import Any
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "run", "run_episodes"]
 
-DEFAULT_TASKS = (0, 4, 7)
 DEFAULT_OUT = Path("vlascope_out") / "demo"
-
-
-def _task_list(text: str) -> list[int]:
-    from vlascope_gym.envs import LIBERO_SPATIAL_TASKS
-
-    valid = [t.task_id for t in LIBERO_SPATIAL_TASKS]
-    if text.strip() == "all":
-        return valid
-    try:
-        tasks = [int(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        tasks = []
-    if not tasks or any(t not in valid for t in tasks):
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated task ids from {valid} (e.g. 0,4,7) or 'all'; got {text!r}"
-        )
-    return tasks
-
-
-def _init_state(text: str) -> int:
-    from vlascope_gym.envs import NUM_INIT_STATES
-
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value < NUM_INIT_STATES:
-        raise argparse.ArgumentTypeError(
-            f"expected an initial state id in 0..{NUM_INIT_STATES - 1}; got {text!r}"
-        )
-    return value
+CAMERA_SIZE = 256  # the camera size the built-in bundle's rollouts were collected at
+DEMO_SEED = 1  # the built-in bundle was trained on the protocol with seed 0
+DEFAULT_TASKS = "0"
+DEFAULT_TYPES = "camera,light,language,layout,robot"
+CHECKPOINTS = (10, 30, 60)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vlascope_gym.collect import parse_tasks, parse_types
+
     parser.add_argument(
-        "--tasks",
-        type=_task_list,
-        default=list(DEFAULT_TASKS),
-        help="comma-separated LIBERO-Spatial task ids, or 'all' (default: 0,4,7)",
+        "--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default ./{DEFAULT_OUT})"
     )
     parser.add_argument(
-        "--init-state", type=_init_state, default=0, help="fixed initial state 0-49 (default: 0)"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="reset seed (default: 0)")
-    parser.add_argument(
-        "--frames", type=int, default=4, help="frames per episode in the PNG (default: 4)"
+        "--tasks", type=parse_tasks, default=DEFAULT_TASKS, help=f"tasks (default {DEFAULT_TASKS})"
     )
     parser.add_argument(
-        "--out",
-        type=Path,
-        default=DEFAULT_OUT,
-        help=f"output folder (default: ./{DEFAULT_OUT})",
+        "--types",
+        type=parse_types,
+        default=DEFAULT_TYPES,
+        help=f"shift types, one episode each per task (default {DEFAULT_TYPES})",
+    )
+    parser.add_argument(
+        "--id-episodes", type=int, default=1, help="in-distribution episodes per task (default 1)"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=DEMO_SEED, help=f"protocol seed (default {DEMO_SEED})"
+    )
+    parser.add_argument(
+        "--camera-size",
+        type=int,
+        default=CAMERA_SIZE,
+        help=f"render size; the built-in bundle's is {CAMERA_SIZE}",
+    )
+    parser.add_argument("--max-steps", type=int, default=220, help="action budget (default 220)")
+    parser.add_argument(
+        "--workers", type=int, default=2, help="episodes run in this many processes (default 2)"
+    )
+    parser.add_argument(
+        "--bundle", default="builtin", help="a bundle directory (default: the built-in one)"
+    )
+    parser.add_argument(
+        "--agent",
+        choices=("scripted", "oracle"),
+        default="scripted",
+        help="the policy (the oracle needs a bundle trained on its rollouts)",
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    import gymnasium as gym
-    import numpy as np
-    from tqdm import tqdm
+def _make_agent(name: str, env: Any, seed: int):
+    if name == "oracle":
+        from vlascope_gym.agents.oracle import OracleAgent
 
-    import vlascope_gym  # noqa: F401  (registers the env ids)
-    from vlascope_gym.agents.oracle import OracleAgent
+        return OracleAgent(env)
+    from vlascope_gym.agents.scripted import ScriptedAgent
 
-    if not 1 <= args.frames <= 12:
-        raise SystemExit(f"vlascope demo: --frames must be in 1..12; got {args.frames}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for task_id in tqdm(args.tasks, desc="episodes", unit="episode"):
-        # No per-step images (the oracle reads the simulator); frames are rendered on demand.
-        env = gym.make(
-            "vlascope/LiberoSpatial-v0",
-            task_id=task_id,
-            camera_size=None,
-            render_mode="rgb_array",
+    return ScriptedAgent(seed=seed)
+
+
+class _EpisodeRunner:
+    """Runs episode specs under RiskMonitorWrapper, keeping one scene env alive at a time."""
+
+    def __init__(self, bundle: str, agent: str, camera_size: int, max_steps: int, seed: int):
+        from vlascope_gym import scoring
+
+        self.scorer = scoring.load(bundle)
+        self.alarm = "conformal" if "alarm" in self.scorer.manifest else None
+        self.agent, self.camera_size = agent, camera_size
+        self.max_steps, self.seed = max_steps, seed
+        self.task_id: int | None = None
+        self.env = self.policy = None
+
+    def _scene(self, task_id: int):
+        import gymnasium as gym
+
+        if task_id != self.task_id:
+            self.close()
+            self.env = gym.make(
+                "vlascope/LiberoSpatial-v0",
+                task_id=task_id,
+                camera_size=self.camera_size,
+                max_steps=self.max_steps,
+            )
+            self.policy = _make_agent(self.agent, self.env, self.seed)
+            self.task_id = task_id
+        return self.env, self.policy
+
+    def __call__(self, spec) -> dict:
+        from vlascope_gym.wrappers import RiskMonitorWrapper
+
+        base, policy = self._scene(spec.task_id)
+        shifted = spec.wrap(base)
+        env = RiskMonitorWrapper(shifted, agent=policy, scorer=self.scorer, alarm=self.alarm)
+        obs, info = env.reset(**spec.reset_kwargs())
+        policy.reset()
+        record = {
+            "task_id": spec.task_id,
+            "shift": info["shift"]["type"],
+            "level": info["shift"].get("level"),
+            "instruction": obs["instruction"],
+            "first_frame": obs["agentview_image"][::-1].copy(),  # upright
+            "risks": [],
+            "alarm_step": None,
+        }
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs).action)
+            done = terminated or truncated
+            record["risks"].append(info["failure_risk"])
+            if info["alarm"] and record["alarm_step"] is None:
+                record["alarm_step"] = info["risk_step"]
+        if hasattr(shifted, "detach"):  # the next episode reuses the scene env unshifted
+            shifted.detach()
+        record.update(
+            ood_score=info["ood_score"],
+            ood_type=info["ood_type"],
+            ood_gate=info["ood_gate"],
+            success=bool(info["success"]),
+            T=info["risk_step"],
         )
+        return record
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        self.env = self.policy = self.task_id = None
+
+
+_RUNNER: _EpisodeRunner | None = None
+
+
+def _init_worker(*config) -> None:
+    global _RUNNER
+    import vlascope_gym  # noqa: F401  (registers the env id in this process)
+
+    _RUNNER = _EpisodeRunner(*config)
+
+
+def _run_in_worker(spec) -> dict:
+    return _RUNNER(spec)
+
+
+def run_episodes(
+    specs,
+    bundle: str,
+    *,
+    agent: str,
+    camera_size: int,
+    max_steps: int,
+    seed: int,
+    workers: int = 1,
+    progress: bool = True,
+) -> list[dict]:
+    """Run each episode spec under RiskMonitorWrapper; one record per episode, in order.
+
+    With ``workers > 1`` the episodes run in that many processes (each loads the bundle and
+    builds its own scene); every episode depends only on its spec, so the records are the
+    same whatever the worker count.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm.auto import tqdm
+
+    config = (str(bundle), agent, camera_size, max_steps, seed)
+    bar = tqdm(total=len(specs), desc="episodes", unit="episode", disable=not progress)
+    records: list[dict | None] = [None] * len(specs)
+    if workers <= 1 or len(specs) <= 1:
+        runner = _EpisodeRunner(*config)
         try:
-            agent = OracleAgent(env)
-            obs, info = env.reset(seed=args.seed, options={"init_state_id": args.init_state})
-            agent.reset()
-            frames = [(0, env.render())]
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(agent.act(obs).action)
-                done = terminated or truncated
-                if info["step"] % 10 == 0 or done:
-                    frames.append((info["step"], env.render()))
+            for i, spec in enumerate(specs):
+                records[i] = runner(spec)
+                bar.update()
         finally:
-            env.close()
-        picks = np.unique(np.linspace(0, len(frames) - 1, args.frames).round().astype(int))
-        results.append(
-            {
-                "task_id": task_id,
-                "instruction": info["instruction"],
-                "steps": info["step"],
-                "success": info["success"],
-                "frames": [frames[i] for i in picks],
-            }
-        )
-
-    width = max(len(r["instruction"]) for r in results)
-    print(f"\n{'task':>4}  {'instruction':<{width}}  {'steps':>5}  success")
-    for r in results:
-        mark = "yes" if r["success"] else "NO"
-        print(f"{r['task_id']:>4}  {r['instruction']:<{width}}  {r['steps']:>5}  {mark}")
-    png = args.out / "oracle_frames.png"
-    _save_frames(results, png)
-    solved = sum(r["success"] for r in results)
-    print(f"\n{solved}/{len(results)} episodes succeeded within the 220-action budget.")
-    print(f"Frames: {png.resolve()}")
-    return 0 if solved == len(results) else 1
+            runner.close()
+    else:
+        # Specs of one task stay together in submission order, so workers reuse scenes.
+        context = multiprocessing.get_context("spawn")  # robosuite's GL state is not fork-safe
+        with ProcessPoolExecutor(
+            min(workers, len(specs)), mp_context=context, initializer=_init_worker, initargs=config
+        ) as pool:
+            futures = {pool.submit(_run_in_worker, spec): i for i, spec in enumerate(specs)}
+            for future in as_completed(futures):
+                records[futures[future]] = future.result()
+                bar.update()
+    bar.close()
+    return records
 
 
-def _save_frames(results: list[dict], path: Path) -> None:
+def _risk_at(record: dict, k: int) -> float | None:
+    """The risk after ``k`` actions; None when the episode ended before."""
+    return record["risks"][k - 1] if k <= record["T"] else None
+
+
+def _fmt(value: float | None) -> str:
+    if value is None:
+        return "ended"
+    return "-" if math.isnan(value) else f"{value:.3f}"
+
+
+def table(records: list[dict]) -> str:
+    """The per-episode table (Markdown)."""
+    head = ["#", "task", "shift", "ood_score", "ood_type", "gate"]
+    head += [f"risk@{k}" for k in CHECKPOINTS] + ["final risk", "alarm at", "outcome"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, r in enumerate(records, start=1):
+        shift = r["shift"] if r["level"] is None else f"{r['shift']} L{r['level']}"
+        outcome = f"{'success' if r['success'] else 'failure'} ({r['T']} actions)"
+        cells = [str(i), str(r["task_id"]), shift, f"{r['ood_score']:.3f}", r["ood_type"]]
+        cells.append("open" if r["ood_gate"] else "closed")
+        cells += [_fmt(_risk_at(r, k)) for k in CHECKPOINTS] + [_fmt(r["risks"][-1])]
+        cells += ["-" if r["alarm_step"] is None else str(r["alarm_step"]), outcome]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _label(r: dict) -> str:
+    shift = r["shift"] if r["level"] is None else f"{r['shift']} L{r['level']}"
+    return f"{shift}, task {r['task_id']}"
+
+
+def plot_risk_curves(records: list[dict], path: Path, alarm: dict | None) -> None:
+    """Risk against step for the admitted episodes; outcomes and alarms marked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    cols = max(len(r["frames"]) for r in results)
-    fig = plt.figure(figsize=(2.4 * cols, 2.9 * len(results)), layout="constrained")
-    for sub, r in zip(np.atleast_1d(fig.subfigures(len(results), 1)), results, strict=True):
+    fig, ax = plt.subplots(figsize=(9, 5.2), layout="constrained")
+    colors = plt.get_cmap("tab10")
+    scored = [r for r in records if not all(math.isnan(p) for p in r["risks"])]
+    for i, r in enumerate(scored):
+        risks = np.array(r["risks"], dtype=float)
+        steps = np.arange(1, len(risks) + 1)
+        color = colors(i % 10)
         outcome = "success" if r["success"] else "failure"
-        sub.suptitle(
-            f"task {r['task_id']}: {r['instruction']} ({outcome}, {r['steps']} steps)",
+        ax.plot(steps, risks, color=color, lw=1.6, label=f"{_label(r)}: {outcome}")
+        end = float(risks[-1])
+        if r["success"]:
+            ax.plot(r["T"], end, "o", ms=9, mfc="none", mec="tab:green", mew=2.2)
+        else:
+            ax.plot(r["T"], end, "X", ms=10, color="tab:red")
+        if r["alarm_step"] is not None:
+            k = r["alarm_step"]
+            ax.plot(k, risks[k - 1], "v", ms=9, color=color, mec="black")
+    if alarm is not None:
+        first, last = alarm["steps"]
+        ax.hlines(alarm["threshold"], first, last, colors="gray", linestyles="--", lw=1.2)
+        ax.text(
+            first,
+            alarm["threshold"] + 0.012,
+            f"conformal alarm threshold (alpha {alarm['alpha']}, steps {first}-{last})",
+            va="bottom",
             fontsize=8,
+            color="gray",
         )
-        axes = np.atleast_1d(sub.subplots(1, cols))
-        for ax in axes:
-            ax.axis("off")
-        for ax, (step, frame) in zip(axes, r["frames"], strict=False):
-            ax.imshow(frame)
-            ax.set_title(f"step {step}", fontsize=8)
+    ax.set_xlabel("policy actions k")
+    ax.set_ylabel("failure risk")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(0, max(r["T"] for r in records) + 5)
+    ax.grid(alpha=0.3)
+    # Outcome and alarm keys, drawn once.
+    ax.plot([], [], "o", mfc="none", mec="tab:green", mew=2.2, label="end: success")
+    ax.plot([], [], "X", color="tab:red", label="end: failure")
+    if any(r["alarm_step"] for r in scored):
+        ax.plot([], [], "v", color="white", mec="black", label="alarm raised")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    gated = [r for r in records if r not in scored]
+    title = "VLA-Scope failure risk of the scripted agent, built-in LIBERO-Spatial scene"
+    if gated:
+        names = "; ".join(
+            f"{_label(r)} ({'success' if r['success'] else 'failure'})" for r in gated
+        )
+        title += (
+            f"\nnot admitted by the OOD gate (no risk score, not a success prediction): {names}"
+        )
+    ax.set_title(title, fontsize=9)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_first_frames(records: list[dict], path: Path) -> None:
+    """The first observation of each episode (what the OOD characterizer saw)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(records)
+    cols = min(n, 4)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.9 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for i, (ax, r) in enumerate(zip(axes.flat, records, strict=False), start=1):
+        ax.imshow(r["first_frame"])
+        gate = "OOD" if r["ood_gate"] else "ID"
+        ax.set_title(
+            f"#{i} {_label(r)}\nscore {r['ood_score']:.2f} -> {gate}, {r['ood_type']}", fontsize=7
+        )
+    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _jsonable(r: dict) -> dict:
+    out = {k: v for k, v in r.items() if k != "first_frame"}
+    out["risks"] = [None if math.isnan(p) else p for p in r["risks"]]
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import vlascope_gym  # noqa: F401  (registers the env id)
+    from vlascope_gym import scoring
+    from vlascope_gym.perturb import ShiftSampler
+
+    start = time.monotonic()
+    if args.id_episodes < 0:
+        raise SystemExit(f"vlascope demo: --id-episodes must be >= 0; got {args.id_episodes}")
+    if args.workers < 1:
+        raise SystemExit(f"vlascope demo: --workers must be >= 1; got {args.workers}")
+    try:
+        scorer = scoring.load(args.bundle)
+    except (OSError, ValueError) as err:
+        print(f"vlascope demo: cannot load the bundle {args.bundle!r}: {err}")
+        return 2
+    protocol = ShiftSampler(
+        args.tasks, id_per_task=args.id_episodes, ood_per_type=1, seed=args.seed, types=args.types
+    )
+    print(
+        f"{len(protocol)} monitored episodes: tasks {args.tasks}, {args.id_episodes} "
+        f"in-distribution and one per shift type ({', '.join(args.types)}) per task; "
+        f"bundle {scorer.path}"
+    )
+    try:
+        records = run_episodes(
+            protocol.specs,
+            str(scorer.path),
+            agent=args.agent,
+            camera_size=args.camera_size,
+            max_steps=args.max_steps,
+            seed=args.seed,
+            workers=args.workers,
+        )
+    except ValueError as err:  # e.g. an agent whose dimensions the bundle does not fit
+        print(f"vlascope demo: {err}")
+        return 2
+    alarm = scorer.manifest.get("alarm")
+    text = table(records)
+    print("\n" + text)
+    if alarm is not None:
+        print(
+            f"\nalarm: conformal threshold {alarm['threshold']:.3f} on the risk, armed at steps "
+            f"{alarm['steps'][0]}-{alarm['steps'][1]} (at most {alarm['alpha']:.0%} of "
+            "successful rollouts raise it, by calibration)"
+        )
+    print(
+        "gate closed: the characterizer called the input in-distribution, so no risk is "
+        "scored ('-'); that is not a prediction of success."
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    curves, frames = args.out / "risk_curves.png", args.out / "first_frames.png"
+    plot_risk_curves(records, curves, alarm)
+    plot_first_frames(records, frames)
+    (args.out / "episodes.md").write_text(text + "\n")
+    summary = {
+        "bundle": str(scorer.path),
+        "alarm": alarm,
+        "episodes": list(map(_jsonable, records)),
+    }
+    (args.out / "episodes.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"\nfiles ({time.monotonic() - start:.0f} s):")
+    for path in (curves, frames, args.out / "episodes.md", args.out / "episodes.json"):
+        print(f"  {path.resolve()}")
+    return 0

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Rebuilds vlascope_gym/scoring/builtin/, the bundle that `vlascope demo` ships with
+# (scoring.load("builtin")): VLA-Scope trained, with its conformal alarm, on the built-in
+# benchmark store (the scripted agent's rollouts under the shift protocol with seed 0, as
+# in docs/benchmark/; the demo runs seed-1 episodes, which the bundle never saw). The
+# store is not committed; collecting it takes about an hour on 2 cores and resumes if
+# interrupted: run the script again.
+#
+#   scripts/build_builtin_bundle.sh [DATA]     (DATA default: vlascope_out/benchmark)
+#   WORKERS=2 scripts/build_builtin_bundle.sh  (collection processes; default 2)
+#
+# The camera size must stay the demo's (vlascope_gym/demo.py, CAMERA_SIZE).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA="${1:-vlascope_out/benchmark}"
+WORKERS="${WORKERS:-2}"
+
+vlascope collect --agent scripted --tasks 0-9 --id-per-task 3 --ood-per-type 1 \
+    --camera-size 256 --seed 0 --workers "$WORKERS" --out "$DATA"
+vlascope train "$DATA" --out vlascope_gym/scoring/builtin --alpha 0.1
+du -sh vlascope_gym/scoring/builtin

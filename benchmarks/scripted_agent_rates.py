@@ -17,8 +17,13 @@ Cost: an episode is up to 220 steps; at 256 px one step is about 0.1 s on an idl
 episodes and 35 * --shifted shifted ones) at 256 px with --shifted 20 is about 800
 episodes, 2-4 hours on two cores. ``--dry-run`` prints the plan and this estimate.
 
+``--from-store DIR`` tabulates a store that ``vlascope collect --agent scripted`` wrote
+instead (for example the built-in benchmark's): the same table from rollouts already
+simulated, with the protocol's level spread rather than a fixed count per cell.
+
     python benchmarks/scripted_agent_rates.py [--tasks 0-9] [--inits 10] [--shifted 20]
         [--types all] [--workers 2] [--camera-size 256] [--out benchmarks/results/...md]
+    python benchmarks/scripted_agent_rates.py --from-store vlascope_out/benchmark
 """
 
 from __future__ import annotations
@@ -193,7 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--agent-seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/scripted_agent_rates.md"))
     p.add_argument("--dry-run", action="store_true", help="print the plan and its cost only")
+    p.add_argument("--from-store", type=Path, help="tabulate this collected store instead")
     args = p.parse_args(argv)
+    if args.from_store is not None:
+        return from_store(args.from_store, args.out)
     from vlascope_gym.taxonomy import SHIFT_TYPES
 
     types = args.types or SHIFT_TYPES
@@ -263,6 +271,41 @@ def main(argv: list[str] | None = None) -> int:
     records = [{**asdict(o.episode), "success": o.success, "steps": o.steps} for o in outcomes]
     args.out.with_suffix(".json").write_text(json.dumps(records, indent=1))
     print(f"wrote {args.out}, {args.out.with_suffix('.png')}, {args.out.with_suffix('.json')}")
+    return 0
+
+
+def from_store(path: Path, out: Path) -> int:
+    """The table, plot and records of a store collected with the scripted agent."""
+    from vlascope_gym.data import RolloutDataset
+    from vlascope_gym.taxonomy import SHIFT_TYPES
+
+    data = RolloutDataset(path)
+    agent = data.manifest.agent
+    outcomes = [
+        Outcome(
+            Episode(i.task_id, i.init_state_id, i.category, i.level, i.seed),
+            i.success,
+            i.T,
+            [],
+            [],
+        )
+        for i in data.info
+    ]
+    types = tuple(t for t in SHIFT_TYPES if any(o.episode.type == t for o in outcomes))
+    md = table(outcomes, types)
+    tasks = sorted({o.episode.task_id for o in outcomes})
+    header = (
+        f"Scripted agent {agent} on the rollouts of the store {path} "
+        f"({len(outcomes)} rollouts, tasks {tasks[0]}-{tasks[-1]}). "
+        "Cells: success rate (successes/episodes).\n"
+    )
+    print(md)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(header + "\n" + md)
+    plot(outcomes, types, out.with_suffix(".png"))
+    records = [{**asdict(o.episode), "success": o.success, "steps": o.steps} for o in outcomes]
+    out.with_suffix(".json").write_text(json.dumps(records, indent=1))
+    print(f"wrote {out}, {out.with_suffix('.png')}, {out.with_suffix('.json')}")
     return 0
 
 

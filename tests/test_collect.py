@@ -167,7 +167,6 @@ def test_progress_bar_and_a_store_of_another_kind(tmp_path, reference, capsys):
     assert "rollouts" in bar and "1/4" in bar and "success=" in bar and "<" in bar  # ETA
 
 
-@pytest.mark.slow
 def test_kill_9_then_resume_with_other_workers_gives_the_same_store(reference, tmp_path):
     """A real collection with 2 worker processes, killed (SIGKILL, the whole process group)
     once rollouts are landing, then resumed with 1 worker: every finished file stays valid,

@@ -28,7 +28,6 @@ def _episode(env, agent, init_state_id):
     return steps, reward, terminated, info
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("task_id", [t.task_id for t in LIBERO_SPATIAL_TASKS])
 def test_oracle_solves_every_task_within_the_budget(task_id):
     env = gym.make(ENV_ID, task_id=task_id, camera_size=None)

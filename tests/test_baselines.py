@@ -464,6 +464,64 @@ def test_evaluate_baselines_tiny_budget_is_deterministic(rollouts):
     assert a.to_dict()["baselines"]["actprobe"]["roc_auc"]["60"]["per_seed"]
 
 
+def test_evaluate_baselines_in_workers_equals_in_process(rollouts):
+    # Each (baseline, seed, fold) fit runs on one thread wherever it runs: n_jobs changes
+    # nothing but the wall time.
+    small = [r for r in rollouts if r.task_id < 3]
+    spec = BaselineSpec(
+        "safe-lstm",
+        "SAFE-LSTM",
+        "vlascope_gym.baselines.safe:SafeLSTM",
+        grid=({"lr": 1e-3, "hidden_size": 4}, {"lr": 1e-4, "hidden_size": 4}),
+        neural=True,
+    )
+    kwargs = dict(seeds=(0,), epochs={"safe-lstm": 2}, progress=False, latency=False)
+    one = evaluate_baselines(small, [spec], **kwargs)
+    two = evaluate_baselines(small, [spec], **kwargs, n_jobs=2)
+    for rid, p in one["safe-lstm"].predictions[0].items():
+        np.testing.assert_array_equal(p, two["safe-lstm"].predictions[0][rid])
+    sel = [s.to_dict() for s in one["safe-lstm"].selections[0]]
+    assert sel == [s.to_dict() for s in two["safe-lstm"].selections[0]]
+    assert one.settings["epochs"] == {"safe-lstm": 2}
+    with pytest.raises(ValueError, match="n_jobs must be a positive integer"):
+        evaluate_baselines(small, [spec], **kwargs, n_jobs=0)
+
+
+def test_segmented_lstm_equals_the_full_run_on_valid_steps():
+    from vlascope_gym.baselines.neural import segmented_lstm
+
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(5, 4, batch_first=True)
+    lengths = torch.tensor([30, 5, 17, 30, 22, 1, 9, 12])
+    mask = (torch.arange(30)[None] < lengths[:, None]).float()
+    x = torch.randn(8, 30, 5) * mask[..., None]
+    full = lstm(x)[0] * mask[..., None]
+    seg = segmented_lstm(lstm, x, mask)
+    torch.testing.assert_close(seg, full, rtol=0, atol=1e-6)
+    g_full = torch.autograd.grad(full.sum(), lstm.weight_hh_l0)[0]
+    g_seg = torch.autograd.grad(seg.sum(), lstm.weight_hh_l0)[0]
+    torch.testing.assert_close(g_seg, g_full, rtol=1e-5, atol=1e-5)
+
+
+def test_baseline_epochs_option():
+    import argparse
+
+    from vlascope_gym.baselines.harness import parse_epochs
+
+    assert parse_epochs("50") == 50
+    assert parse_epochs("actprobe=100, safe-lstm=3") == {"actprobe": 100, "safe-lstm": 3}
+    for bad, match in [
+        ("0", "positive integer"),
+        ("x", "positive integer"),
+        ("safe=3", "NAME=N with NAME one of actprobe"),
+        ("logistic-type=3", "NAME=N"),
+        ("actprobe=2,actprobe=3", "given twice"),
+        ("actprobe=-1", "epochs of actprobe"),
+    ]:
+        with pytest.raises(argparse.ArgumentTypeError, match=match):
+            parse_epochs(bad)
+
+
 def test_evaluate_baselines_rejects_unusable_sets(rollouts):
     with pytest.raises(ValueError, match="at least 3 tasks"):
         evaluate_baselines([r for r in rollouts if r.task_id < 2], progress=False)
@@ -658,7 +716,8 @@ def test_evaluate_cli_with_baselines(tmp_path, capsys):
     rows = {b["name"]: b for b in report["baselines"]}
     assert set(rows) == {"actprobe", "logistic-type"}
     proto = report["baseline_protocol"]
-    assert proto["settings"]["seeds"] == [0, 1] and proto["settings"]["epochs"] == 2
+    assert proto["settings"]["seeds"] == [0, 1]
+    assert proto["settings"]["epochs"] == {"actprobe": 2}
     per_seed = proto["baselines"]["actprobe"]["roc_auc"]["60"]["per_seed"]
     assert len(per_seed) == 2 and rows["actprobe"]["roc_auc"]["60"] == pytest.approx(
         np.mean(per_seed)
@@ -667,9 +726,10 @@ def test_evaluate_cli_with_baselines(tmp_path, capsys):
     assert report["method_latency_ms"]["60"] > 0
     md = (out / "report.md").read_text()
     assert "## Failure-risk baselines" in md and "| ActProbe |" in md
+    assert "Seeds 0, 1; training epochs: actprobe 2" in md
     assert "no recorded env actions" in err  # synthetic stores hold no env actions
 
     rc, _, err = run_cli([*argv, "--baselines", "actprobe,safe"], capsys)
     assert rc == 2 and "unknown baseline 'safe'" in err and "Traceback" not in err
     rc, _, err = run_cli([*argv, "--baselines", "all", "--baseline-epochs", "0"], capsys)
-    assert rc == 2 and "--baseline-epochs must be >= 1" in err
+    assert rc == 2 and "--baseline-epochs" in err and "positive integer" in err

@@ -8,6 +8,13 @@ evaluation's results through its extension point
 (:func:`vlascope_gym.report.evaluation.add_baselines`: the baseline table and a line each
 in the ROC-AUC-against-step plot) and times the method's own streaming session on the
 same cases, so the table compares like with like.
+
+The (baseline, seed, fold) fits run in ``--jobs`` forked workers, one thread each. Cost on
+one core (2 GHz Xeon, 140 OOD rollouts of up to 220 steps, d_h = 256), per seed over ten
+folds: ActProbe at most 3.2 s x epochs (early stopping cuts it), SAFE-MLP 31 s x epochs and
+SAFE-LSTM 300 s x epochs (12 grid candidates plus the refit per fold). The full budgets
+(ActProbe 400, SAFE 1000) with three seeds are days of CPU; ``--baseline-epochs`` takes a
+budget per baseline, and ``benchmarks/baseline_cost.py`` projects a run on a given store.
 """
 
 from __future__ import annotations
@@ -43,11 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--baseline-epochs",
-        type=int,
+        type=parse_epochs,
         default=None,
-        metavar="N",
-        help="training epochs of the neural baselines (default: their full budgets, "
-        "ActProbe 400 with early stopping, SAFE 1000); lower for a quick comparison",
+        metavar="N|NAME=N,...",
+        help="training epochs of the neural baselines: one N for all, or per baseline, "
+        "e.g. actprobe=100,safe-mlp=50,safe-lstm=5 (unnamed ones keep their default). "
+        "Default: their full budgets, ActProbe 400 with early stopping, SAFE 1000; on a "
+        "CPU those take hours (see docs/benchmark), lower them for a quick comparison",
     )
     g.add_argument(
         "--no-baseline-latency",
@@ -60,8 +69,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 class BaselineOptions:
     specs: tuple[BaselineSpec, ...]
     seeds: tuple[int, ...]
-    epochs: int | None
+    epochs: int | dict[str, int] | None
     latency: bool
+    n_jobs: int = 1
+
+
+def parse_epochs(text: str) -> int | dict[str, int]:
+    """``--baseline-epochs``: ``"50"`` (all neural baselines) or ``"actprobe=100,safe-lstm=5"``."""
+    from vlascope_gym.baselines.registry import NEURAL_BASELINES
+
+    def positive(value: str, what: str) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise argparse.ArgumentTypeError(f"{what} must be a positive integer, got {value!r}")
+        return n
+
+    if "=" not in text:
+        return positive(text.strip(), "epochs")
+    out: dict[str, int] = {}
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in NEURAL_BASELINES:
+            raise argparse.ArgumentTypeError(
+                f"{item!r}: expected NAME=N with NAME one of {', '.join(NEURAL_BASELINES)}"
+            )
+        if name in out:
+            raise argparse.ArgumentTypeError(f"{name} is given twice in {text!r}")
+        out[name] = positive(value.strip(), f"epochs of {name}")
+    return out
 
 
 def check_arguments(args: argparse.Namespace) -> BaselineOptions | None:
@@ -72,14 +111,18 @@ def check_arguments(args: argparse.Namespace) -> BaselineOptions | None:
     seeds = tuple(args.baseline_seeds)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--baseline-seeds repeats a seed: {list(seeds)}")
-    if args.baseline_epochs is not None and args.baseline_epochs < 1:
-        raise ValueError(f"--baseline-epochs must be >= 1, got {args.baseline_epochs}")
+    epochs = args.baseline_epochs
+    if isinstance(epochs, str):  # set programmatically rather than through the parser
+        epochs = parse_epochs(epochs)
+    if isinstance(epochs, int) and epochs < 1:
+        raise ValueError(f"--baseline-epochs must be >= 1, got {epochs}")
     if any(s.neural for s in specs):
         try:
             import vlascope_gym.baselines.neural  # noqa: F401
         except ImportError as err:
             raise ValueError(str(err)) from None
-    return BaselineOptions(specs, seeds, args.baseline_epochs, not args.no_baseline_latency)
+    n_jobs = getattr(args, "jobs", 1) or 1
+    return BaselineOptions(specs, seeds, epochs, not args.no_baseline_latency, n_jobs)
 
 
 def run(
@@ -119,6 +162,7 @@ def run(
         latency_steps=LATENCY_STEPS,
         latency_cases_per_fold=CASES_PER_FOLD,
         progress=progress,
+        n_jobs=options.n_jobs,
     )
     add_baselines(results, report.results.values())
     protocol = report.to_dict()

@@ -66,6 +66,14 @@ class Sequences:
     mask: torch.Tensor
     failed: torch.Tensor
     context: torch.Tensor | None = None
+    _valid: torch.Tensor | None = field(default=None, repr=False, compare=False)
+
+    def valid_steps(self) -> torch.Tensor:
+        """``(n_valid, D)`` inputs of the valid steps, row-major; gathered once and kept
+        (training reuses one full batch for every epoch)."""
+        if self._valid is None:
+            self._valid = self.x[self.mask.bool()]
+        return self._valid
 
     @classmethod
     def from_arrays(
@@ -98,6 +106,36 @@ class Sequences:
         t = int(mask.sum(dim=1).max().item())
         ctx = None if self.context is None else self.context[index]
         return Sequences(self.x[index, :t], mask[:, :t], self.failed[index], ctx)
+
+
+def segmented_lstm(
+    lstm: nn.LSTM, x: torch.Tensor, mask: torch.Tensor, n_segments: int = 4
+) -> torch.Tensor:
+    """``lstm(x)[0]`` on the valid steps (zeros after each rollout's end), skipping most
+    of the padding.
+
+    The rows are ordered by length and time is cut into ``n_segments`` spans at length
+    quantiles; each span runs only the rows still active at its start, carrying their
+    state on. The LSTM is causal, so the valid steps' outputs are the full run's (to
+    rounding: the matrix shapes differ). ``pack_padded_sequence`` would skip all padding
+    but takes the CPU's per-step path, about ten times slower than the fused kernel;
+    with SAFE-LSTM's 25 % padding on early-ending rollouts this saves about a fifth.
+    """
+    lengths = mask.sum(dim=1).long()
+    n, t_max = mask.shape
+    order = torch.argsort(lengths, descending=True, stable=True)
+    xs, ls = x[order], lengths[order]
+    cuts = torch.quantile(ls.double(), torch.linspace(0, 1, n_segments + 1, dtype=torch.float64))
+    bounds = sorted({0, t_max, *(int(c) for c in cuts.round().long().tolist() if 0 < c < t_max)})
+    outs, state = [], None
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+        active = int((ls > start).sum())
+        if state is not None:
+            state = (state[0][:, :active].contiguous(), state[1][:, :active].contiguous())
+        out, state = lstm(xs[:active, start:stop], state)
+        outs.append(nn.functional.pad(out, (0, 0, 0, 0, 0, n - active)))
+    full = torch.cat(outs, dim=1)
+    return full[torch.argsort(order)] * mask[..., None]
 
 
 def class_weights(failed: Sequence[bool]) -> tuple[float, float]:

@@ -23,17 +23,21 @@ Choices where the paper is silent (documented here and tested):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import sys
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from vlascope_gym.baselines.latency import MODES, latency_samples, pick_cases, summarise
 from vlascope_gym.baselines.registry import BaselineSpec, get_baseline
+from vlascope_gym.scoring import crossfit
 from vlascope_gym.scoring.characterizer import (
     make_type_classifier,
     type_indices,
@@ -313,6 +317,7 @@ def evaluate_baselines(
     latency_steps: Sequence[int] = (30, 60),
     latency_cases_per_fold: int = 7,
     progress: bool = True,
+    n_jobs: int = 1,
 ) -> BaselineReport:
     """Run the baseline protocol on a rollout set (see the module notes).
 
@@ -342,6 +347,7 @@ def evaluate_baselines(
         )
     if len({r.failed for r in pool}) < 2:
         raise ValueError("the rollouts hold one outcome only; ROC-AUC needs both")
+    n_jobs = crossfit.check_n_jobs(n_jobs)
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds is empty; pass at least one seed, e.g. seeds=(0,)")
@@ -356,41 +362,52 @@ def evaluate_baselines(
             for task in tasks
         }
 
-    total = sum(len(tasks) * (len(seeds) if s.neural else 1) for s in specs)
-    bar = tqdm(total=total, desc="baselines", disable=not progress)
+    budgets = {
+        spec.name: epochs.get(spec.name) if isinstance(epochs, Mapping) else epochs
+        for spec in specs
+    }
+    units = [
+        (i, seed, task)
+        for i, spec in enumerate(specs)
+        for seed in (seeds if spec.neural else seeds[:1])
+        for task in tasks
+    ]
+    shared = {
+        "pool": pool,
+        "specs": specs,
+        "budgets": budgets,
+        "selection_step": selection_step,
+        "train_types": train_types,
+        "held_out_types": held_out_types,
+        # The first seed's refitted models come back for the latency measurement.
+        "keep_model": {(i, seeds[0]) for i in range(len(specs))} if latency else set(),
+    }
+    bar = tqdm(total=len(units), desc="baselines", disable=not progress)
+    try:
+        outputs = crossfit._parallel_map(_fold_unit, units, n_jobs, bar, shared)
+    finally:
+        bar.close()
     results: dict[str, BaselineResult] = {}
-    for spec in specs:
+    for i, spec in enumerate(specs):
         run_seeds = seeds if spec.neural else seeds[:1]
-        budget = epochs.get(spec.name) if isinstance(epochs, Mapping) else epochs
         res = BaselineResult(spec.name, spec.label, run_seeds, rollouts=pool)
         lat_models: list[tuple[Any, list[Rollout]]] = []
         for seed in run_seeds:
             res.predictions[seed], res.selections[seed] = {}, []
-            for task in tasks:
-                bar.set_postfix_str(f"{spec.label} seed {seed} task {task}")
-                train = [r for r in pool if r.task_id != task]
+        for (j, seed, task), (preds, sel, model) in zip(units, outputs, strict=True):
+            if j != i:
+                continue
+            res.predictions[seed].update(preds)
+            res.selections[seed].append(sel)
+            if model is not None:
                 test = [r for r in pool if r.task_id == task]
-                model, sel = select_and_refit(
-                    spec,
-                    train,
-                    held_out_task=task,
-                    seed=seed,
-                    epochs=budget,
-                    selection_step=selection_step,
-                    types=train_types.get(task),
-                )
-                res.predictions[seed].update(_predict(spec, model, test, held_out_types))
-                res.selections[seed].append(sel)
-                if latency and seed == run_seeds[0]:
-                    lat_models.append((model, pick_cases(test, latency_cases_per_fold)))
-                bar.update()
+                lat_models.append((model, pick_cases(test, latency_cases_per_fold)))
         if latency:
             res.latency = _fold_latency(lat_models, latency_steps, held_out_types)
         results[spec.name] = res
-    bar.close()
     settings = {
         "seeds": list(seeds),
-        "epochs": dict(epochs) if isinstance(epochs, Mapping) else epochs,
+        "epochs": {spec.name: budgets[spec.name] for spec in specs if spec.neural},
         "selection_step": selection_step,
         "ood_only": ood_only,
         "fixed": {spec.name: dict(spec.fixed or {}) for spec in specs},
@@ -398,6 +415,43 @@ def evaluate_baselines(
         "tasks": tasks,
     }
     return BaselineReport(results, tuple(steps), settings)
+
+
+def _fold_unit(unit: tuple[int, int, int]):
+    """One outer fold of one baseline and seed (run in a worker by :func:`evaluate_baselines`):
+    the held-out task's predictions, the selection record and, if asked, the model."""
+    i, seed, task = unit
+    sh = crossfit._SHARED
+    spec, pool = sh["specs"][i], sh["pool"]
+    train = [r for r in pool if r.task_id != task]
+    test = [r for r in pool if r.task_id == task]
+    with one_thread():
+        model, sel = select_and_refit(
+            spec,
+            train,
+            held_out_task=task,
+            seed=seed,
+            epochs=sh["budgets"][spec.name],
+            selection_step=sh["selection_step"],
+            types=sh["train_types"].get(task),
+        )
+        preds = _predict(spec, model, test, sh["held_out_types"])
+    return preds, sel, (model if (i, seed) in sh["keep_model"] else None)
+
+
+@contextlib.contextmanager
+def one_thread():
+    """BLAS, OpenMP and (when loaded) torch on one thread for a block, restored after."""
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else None
+    try:
+        with threadpool_limits(limits=1):
+            if torch is not None:
+                torch.set_num_threads(1)
+            yield
+    finally:
+        if torch is not None:
+            torch.set_num_threads(before)
 
 
 def _action_source_for(spec: BaselineSpec, pool: Sequence[Rollout]) -> BaselineSpec:

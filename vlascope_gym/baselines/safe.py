@@ -22,6 +22,7 @@ from vlascope_gym.baselines.neural import (
     l2_penalty,
     masked_rollout_mean,
     nn,
+    segmented_lstm,
     torch,
     train_network,
 )
@@ -147,6 +148,18 @@ class _MLPNet(nn.Module):
         return torch.sigmoid(self.mlp(x).squeeze(-1))
 
 
+def _valid_step_scores(net: nn.Module, seqs: Sequences) -> torch.Tensor:
+    """``(N, T)`` per-step scores ``p_t``, 0 on padding (equal to ``net(x) * mask``).
+
+    The MLP scores steps independently, so it runs on the valid steps only: padding is
+    about a quarter of a batch when rollouts end early, and this is SAFE-MLP's whole cost.
+    """
+    valid = seqs.mask.bool()
+    p = seqs.mask.new_zeros(seqs.mask.shape)
+    p[valid] = net(seqs.valid_steps())
+    return p
+
+
 class SafeMLP(_SafeBaseline):
     """SAFE-MLP: an MLP scores each step; the failure score accumulates the scores.
 
@@ -169,12 +182,12 @@ class SafeMLP(_SafeBaseline):
         return _MLPNet(self.n_features_in_, self.hidden_size)
 
     def _step_losses(self, net, batch: Sequences) -> torch.Tensor:
-        s = torch.cumsum(net(batch.x) * batch.mask, dim=1)
+        s = torch.cumsum(_valid_step_scores(net, batch), dim=1)
         sign = 1.0 - 2.0 * batch.failed[:, None]
         return sign * s
 
     def _forward_scores(self, seqs: Sequences) -> torch.Tensor:
-        s = torch.cumsum(self.net_(seqs.x) * seqs.mask, dim=1)
+        s = torch.cumsum(_valid_step_scores(self.net_, seqs), dim=1)
         return torch.cummax(s, dim=1).values
 
     @property
@@ -212,6 +225,12 @@ class _LSTMNet(nn.Module):
         out, state = self.lstm(x, state)
         return self.fc(out).squeeze(-1), state
 
+    def padded_logits(self, seqs: Sequences) -> torch.Tensor:
+        """``(N, T)`` logits of a padded batch from a zero state, skipping most padding
+        (:func:`~vlascope_gym.baselines.neural.segmented_lstm`); the padded steps' logits
+        are the bias, masked out by the loss and cut off by the readout."""
+        return self.fc(segmented_lstm(self.lstm, seqs.x, seqs.mask)).squeeze(-1)
+
 
 class SafeLSTM(_SafeBaseline):
     """SAFE-LSTM: a one-layer LSTM(d_h, 256) and Linear(256, 1) with a sigmoid per step.
@@ -228,12 +247,12 @@ class SafeLSTM(_SafeBaseline):
         return _LSTMNet(self.n_features_in_, self.hidden_size)
 
     def _step_losses(self, net, batch: Sequences) -> torch.Tensor:
-        logits, _ = net(batch.x)
+        logits = net.padded_logits(batch)
         target = batch.failed[:, None].expand_as(logits)
         return nn.functional.binary_cross_entropy_with_logits(logits, target, reduction="none")
 
     def _forward_scores(self, seqs: Sequences) -> torch.Tensor:
-        logits, _ = self.net_(seqs.x)
+        logits = self.net_.padded_logits(seqs)
         return torch.cummax(torch.sigmoid(logits), dim=1).values
 
     @property

@@ -259,6 +259,13 @@ def baseline_table(r: dict) -> str:
         "(`vlascope_gym.baselines.latency`); `benchmarks/baseline_latency.py` also times "
         "recomputing from scratch."
     )
+    settings = (r.get("baseline_protocol") or {}).get("settings")
+    if settings:
+        budget = ", ".join(f"{k} {v}" for k, v in (settings.get("epochs") or {}).items())
+        note += (
+            f" Seeds {', '.join(map(str, settings['seeds']))}; training epochs: "
+            f"{budget or 'n/a'} (None: the full default, ActProbe 400, SAFE 1000)."
+        )
     return _table(header, rows) + "\n\n" + note
 
 

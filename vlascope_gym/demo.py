@@ -382,10 +382,11 @@ def run(args: argparse.Namespace) -> int:
             f"{alarm['steps'][0]}-{alarm['steps'][1]} (at most {alarm['alpha']:.0%} of "
             "successful rollouts raise it, by calibration)"
         )
-    print(
-        "gate closed: the characterizer called the input in-distribution, so no risk is "
-        "scored ('-'); that is not a prediction of success."
-    )
+    if not all(r["ood_gate"] for r in records):
+        print(
+            "gate closed: the characterizer called the input in-distribution, so no risk is "
+            "scored ('-'); that is not a prediction of success."
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     curves, frames = args.out / "risk_curves.png", args.out / "first_frames.png"
     plot_risk_curves(records, curves, alarm)

@@ -399,7 +399,10 @@ def evaluate_baselines(
                 continue
             res.predictions[seed].update(preds)
             res.selections[seed].append(sel)
-            if model is not None:
+            # Latency depends on the architecture, not on which fold trained the weights:
+            # one model per seed (its own held-out cases) keeps the timing a small share of
+            # the run (every fold's model, replayed step by step, took longer than the fits).
+            if model is not None and len(lat_models) < len(run_seeds):
                 test = [r for r in pool if r.task_id == task]
                 lat_models.append((model, pick_cases(test, latency_cases_per_fold)))
         if latency:
@@ -470,7 +473,7 @@ def _action_source_for(spec: BaselineSpec, pool: Sequence[Rollout]) -> BaselineS
 
 
 def _fold_latency(models, steps, types) -> dict[str, dict[int, dict]]:
-    """Latency pooled over folds: each fold's model times its own held-out cases."""
+    """Latency pooled over the timed models: each times its own held-out cases."""
     out: dict[str, dict[int, dict]] = {}
     for mode in MODES:
         out[mode] = {}

@@ -26,7 +26,7 @@ DEFAULT_OUT = Path("vlascope_out") / "demo"
 CAMERA_SIZE = 256  # the camera size the built-in bundle's rollouts were collected at
 DEMO_SEED = 1  # the built-in bundle was trained on the protocol with seed 0
 DEFAULT_TASKS = "0"
-DEFAULT_TYPES = "camera,light,language,layout,robot"
+DEFAULT_TYPES = "camera,language,layout"
 CHECKPOINTS = (10, 30, 60)
 
 

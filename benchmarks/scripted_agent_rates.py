@@ -3,10 +3,10 @@
 Rows: ``id`` and the seven shift types; columns: the levels 1-5 (``id`` has one column).
 Each cell is ``rate (successes/episodes)``. In distribution every task runs every initial
 state ``0 .. --inits - 1``; each (shift type, level) cell runs ``--shifted`` episodes spread
-evenly over the tasks (episode ``j``: task ``tasks[j % n]``, initial state
-``(j // n) % --inits``), each with its own reset seed, so the shift's parameters differ
-between episodes. Every episode depends only on its spec, so the table does not depend on
-``--workers`` or on the order episodes finish in.
+evenly over the tasks (the ``m``-th shifted episode of the plan, counted across cells:
+task ``tasks[m % n]``, initial state ``(m // n) % --inits``), each with its own reset
+seed, so the shift's parameters differ between episodes. Every episode depends only on
+its spec, so the table does not depend on ``--workers`` or on the order episodes finish in.
 
 It also reports the agent's cost per step (its ``act``, median over all steps) and the
 env's (render and physics), and writes the table as Markdown and the rates per level as a
@@ -67,12 +67,14 @@ def plan(
 ) -> list[Episode]:
     """The episodes: ``id`` over tasks x initial states, then ``shifted`` per (type, level)."""
     episodes = [Episode(t, i, "id", None, seed=i) for t in tasks for i in range(inits)]
-    for shift in types:
-        for level in levels:
+    for a, shift in enumerate(types):
+        for b, level in enumerate(levels):
             for j in range(shifted):
                 seed = zlib.crc32(f"{shift}-{level}-{j}".encode())
-                task = tasks[j % len(tasks)]
-                init = (j // len(tasks)) % inits
+                # Count on across cells, so that small cells do not all use the first tasks.
+                n = (a * len(levels) + b) * shifted + j
+                task = tasks[n % len(tasks)]
+                init = (n // len(tasks)) % inits
                 episodes.append(Episode(task, init, shift, level, seed))
     return episodes
 

@@ -4,7 +4,9 @@ It sees what a VLA sees (the ``agentview`` image, the instruction, ``robot_state
 the objects in the image (:mod:`.perception`), reads which bowl is meant
 (:mod:`.instruction`, :mod:`.grounding`), keeps a belief about where the target and the
 goal are (re-estimated at every step while it approaches, frozen once its own hand hides
-them) and moves with :class:`~.motion.PickAndPlace`.
+them) and moves with :class:`~.motion.PickAndPlace`. On the first frame it checks its
+camera against the landmarks it knows and refits it if they disagree
+(:mod:`.calibration`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from vlascope_gym.agents.action_tokens import env_action
 from vlascope_gym.agents.base import AgentStep
 from vlascope_gym.agents.scripted import prior
+from vlascope_gym.agents.scripted.calibration import CameraEstimate, calibrate
 from vlascope_gym.agents.scripted.encoders import ImageEncoder, TextEncoder
 from vlascope_gym.agents.scripted.grounding import choose_target
 from vlascope_gym.agents.scripted.instruction import RELATIONS, Instruction, parse_instruction
@@ -93,6 +96,12 @@ class ScriptedAgent:
     degrades its perception, a layout shift moves what it must find, a robot shift changes
     where it starts and a language shift can defeat its reading of the instruction.
 
+    On the first frame after ``reset`` it checks its camera against five landmarks it knows
+    (:mod:`.calibration`) and, if they disagree, back-projects the episode through a camera
+    fitted to them; ``calibration`` holds that estimate (a
+    :class:`~.calibration.CameraEstimate`). Small viewpoint changes are absorbed this way;
+    large ones make the fit, and so every position it perceives, wrong.
+
     ``command`` is the decoded command in OpenVLA's convention (OSC deltas in [-1, 1],
     gripper 1 = open, 0 = closed); ``action`` is the env action, the gripper mapped by
     ``-sign(2g - 1)``.
@@ -160,6 +169,8 @@ class ScriptedAgent:
         self.scene: SceneEstimate | None = None
         self._rng: np.random.Generator | None = None
         self._target_index: int | None = None  # the target among this frame's bowls
+        self.calibration: CameraEstimate | None = None
+        self._view: Perception | None = None  # perception through the episode's camera
         self._k = 0
         self.last_step = None
 
@@ -168,7 +179,14 @@ class ScriptedAgent:
         """The next step from one observation (``agentview_image``, ``robot_state``,
         ``instruction``)."""
         image, state, text = self._check_obs(obs)
-        perception = self._perception_for(image.shape[0])
+        if self._view is None:
+            size = image.shape[0]
+            self.calibration = calibrate(image, state, size)
+            if self.calibration.adopted:
+                self._view = Perception(size, self.calibration.camera)
+            else:
+                self._view = self._nominal(size)
+        perception = self._view
         scene = perception.perceive(image, state)
         self.scene = scene
         initial = None
@@ -287,7 +305,7 @@ class ScriptedAgent:
         return np.concatenate([np.asarray(x, dtype=float).ravel() for x in f])
 
     # ------------------------------------------------------------- checking
-    def _perception_for(self, size: int) -> Perception:
+    def _nominal(self, size: int) -> Perception:
         if size not in self._perception:
             self._perception[size] = Perception(size)
         return self._perception[size]

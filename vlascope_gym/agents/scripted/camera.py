@@ -1,8 +1,10 @@
-"""The scripted agent's camera model: LIBERO's nominal ``agentview`` camera as a pinhole.
+"""The scripted agent's camera model: a pinhole, LIBERO's nominal ``agentview`` by default.
 
-The agent back-projects pixels with the camera the scene is *specified* with
-(:data:`vlascope_gym.envs.scene.AGENTVIEW_CAMERA`), never with the simulator's camera, so a
-camera shift makes it misjudge where things are, as it does a VLA trained on one viewpoint.
+The agent starts from the camera the scene is *specified* with
+(:data:`vlascope_gym.envs.scene.AGENTVIEW_CAMERA`), never from the simulator's camera; it may
+replace it by one it estimates from the landmarks it recognises
+(:mod:`~vlascope_gym.agents.scripted.calibration`), so a camera shift makes it misjudge
+where things are by as much as that estimate is wrong.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import numpy as np
 
 from vlascope_gym.envs.scene import AGENTVIEW_CAMERA
 
-__all__ = ["NominalCamera"]
+__all__ = ["PinholeCamera", "NominalCamera"]
 
 
 def _quat_to_matrix(wxyz) -> np.ndarray:
@@ -25,7 +27,7 @@ def _quat_to_matrix(wxyz) -> np.ndarray:
     )
 
 
-class NominalCamera:
+class PinholeCamera:
     """A MuJoCo camera (looks along its -z axis, y up) at a fixed world pose.
 
     Pixel coordinates are ``(u, v)`` = (column, row) of the *upright* picture (the env's
@@ -35,9 +37,10 @@ class NominalCamera:
         size: side of the square image in pixels.
         pos, quat, fovy: world position, ``wxyz`` orientation and vertical field of view
             (degrees); LIBERO's ``agentview`` by default.
+        rotation: the orientation as a camera-to-world rotation matrix instead of ``quat``.
 
     Example:
-        >>> cam = NominalCamera(128)
+        >>> cam = PinholeCamera(128)
         >>> u, v = cam.project([[0.0, 0.0, 0.9]])[0]
         >>> np.allclose(cam.back_project([[u, v]], 0.9)[0], [0.0, 0.0, 0.9])
         True
@@ -49,12 +52,19 @@ class NominalCamera:
         pos=AGENTVIEW_CAMERA["pos"],
         quat=AGENTVIEW_CAMERA["quat"],
         fovy: float = AGENTVIEW_CAMERA["fovy"],
+        rotation=None,
     ):
         if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 8:
             raise ValueError(f"size must be an int >= 8 (image side in pixels); got {size!r}")
         self.size = int(size)
         self.pos = np.asarray(pos, dtype=float)
-        self.rotation = _quat_to_matrix(quat)  # camera frame -> world
+        if rotation is None:
+            self.rotation = _quat_to_matrix(quat)  # camera frame -> world
+        else:
+            self.rotation = np.asarray(rotation, dtype=float)
+            if self.rotation.shape != (3, 3):
+                raise ValueError(f"rotation must be a 3x3 matrix; got shape {self.rotation.shape}")
+        self.fovy = float(fovy)
         self.focal = (self.size / 2) / np.tan(np.radians(fovy) / 2)
 
     def rays(self, uv) -> np.ndarray:
@@ -92,3 +102,7 @@ class NominalCamera:
     def distance(self, points) -> np.ndarray:
         """Distance (m) from the camera to world points ``(n, 3)``."""
         return np.linalg.norm(np.atleast_2d(points) - self.pos, axis=1)
+
+
+NominalCamera = PinholeCamera
+"""LIBERO's ``agentview`` camera: :class:`PinholeCamera` with its default pose."""

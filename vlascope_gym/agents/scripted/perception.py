@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from vlascope_gym.agents.scripted import prior
-from vlascope_gym.agents.scripted.camera import NominalCamera
+from vlascope_gym.agents.scripted.camera import NominalCamera, PinholeCamera
 
 __all__ = ["Perception", "SceneEstimate", "Blob", "BowlDetection", "CabinetDetection"]
 
@@ -53,10 +53,10 @@ _WOOD_HUE, _WOOD_S, _WOOD_V = (12, 34), (55, 140), 50
 # Heights (world z) at which a blob's centroid back-projects onto the object's centre
 # (fitted on in-distribution frames); the ratio of a bowl's true distance to the one its
 # apparent width gives, for a 9 cm rim.
-_BOX_CENTROID_HEIGHT = 0.915
-_PLATE_CENTROID_HEIGHT = 0.905
-_PLATE_BIAS = np.array([0.0033, 0.0040, 0.0])  # its shaded side is not saturated white
-_RAMEKIN_CENTROID_HEIGHT = 0.925
+BOX_CENTROID_HEIGHT = 0.915
+PLATE_CENTROID_HEIGHT = 0.905
+PLATE_BIAS = np.array([0.0033, 0.0040, 0.0])  # its shaded side is not saturated white
+RAMEKIN_CENTROID_HEIGHT = 0.925
 _WIDTH_DISTANCE = 1.06
 _HEIGHT_DISTANCE = 0.925
 
@@ -81,6 +81,7 @@ class Blob:
         width: the widest row's extent (pixels).
         occluded: whether it touches the robot's mask or the image border.
         world: the centroid back-projected onto the object's height (world ``x, y, z``).
+        spread: the pixels' covariance ``(2, 2)`` in ``(u, v)`` (px^2): its shape in the image.
     """
 
     uv: np.ndarray
@@ -89,6 +90,7 @@ class Blob:
     width: float
     occluded: bool
     world: np.ndarray
+    spread: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
 
 
 @dataclass
@@ -140,6 +142,8 @@ class Perception:
 
     Args:
         size: the side of the square frames (the env's ``camera_size``).
+        camera: the camera to back-project with (a :class:`PinholeCamera` of that size);
+            LIBERO's nominal ``agentview`` by default.
 
     Example:
         >>> import gymnasium as gym, vlascope_gym
@@ -150,8 +154,10 @@ class Perception:
         (2, True)
     """
 
-    def __init__(self, size: int):
-        self.camera = NominalCamera(size)
+    def __init__(self, size: int, camera: PinholeCamera | None = None):
+        self.camera = NominalCamera(size) if camera is None else camera
+        if self.camera.size != size:
+            raise ValueError(f"camera is for {self.camera.size} px frames, not {size} px")
         self.size = self.camera.size
         self._scale = self.size / 256.0
         self._base_mask = self._polygon_mask(self._box_corners(_BASE_BOXES))
@@ -269,7 +275,9 @@ class Perception:
         ]
         occluded = bool(edge or window.any())
         world = self.camera.back_project(uv, height)[0]
-        return Blob(uv, len(rows), (int(u0), int(v0), int(u1), int(v1)), width, occluded, world)
+        spread = np.cov(np.stack([cols, rows]).astype(float)) if len(rows) > 1 else np.zeros((2, 2))
+        box = (int(u0), int(v0), int(u1), int(v1))
+        return Blob(uv, len(rows), box, width, occluded, world, spread)
 
     def _plane_area(self, rows, cols, height: float) -> float:
         """Area (m^2) on the plane ``z = height`` that the pixels cover."""
@@ -332,7 +340,7 @@ class Perception:
         cv2.fillConvexPoly(filled, hull, 1)
         outline = cv2.dilate(filled, np.ones((3, 3), np.uint8)) > 0
         frows, fcols = np.nonzero(filled)
-        return self._blob(frows, fcols, _BOX_CENTROID_HEIGHT, robot), rings, outline
+        return self._blob(frows, fcols, BOX_CENTROID_HEIGHT, robot), rings, outline
 
     def _find_stove(self, dark, rings, robot) -> Blob | None:
         """The dark glass that holds the red rings (the rings may cut it in pieces: all
@@ -393,8 +401,8 @@ class Perception:
                 best = (abs(np.log(ratio)), rows, cols)
         if best is None:
             return None
-        plate = self._blob(*best[1:], _PLATE_CENTROID_HEIGHT, robot)
-        plate.world = plate.world - _PLATE_BIAS
+        plate = self._blob(*best[1:], PLATE_CENTROID_HEIGHT, robot)
+        plate.world = plate.world - PLATE_BIAS
         return plate
 
     def _find_ramekin(self, grey, robot) -> Blob | None:
@@ -405,7 +413,7 @@ class Perception:
         for rows, cols in self._components(opened, 20):
             ratio = self._plane_area(rows, cols, prior.RAMEKIN_TOP) / expected
             if 0.15 < ratio < 2.5:
-                return self._blob(rows, cols, _RAMEKIN_CENTROID_HEIGHT, robot)
+                return self._blob(rows, cols, RAMEKIN_CENTROID_HEIGHT, robot)
         return None
 
     def _grown(self, blob: Blob, pixels: int) -> np.ndarray:

@@ -161,12 +161,16 @@ def plot(outcomes: list[Outcome], types: tuple[str, ...], path: Path) -> None:
     ident = [o.success for o in outcomes if o.episode.type == "id"]
     if ident:
         ax.axhline(np.mean(ident), color="k", ls="--", lw=1, label=f"id ({len(ident)} ep.)")
-    for shift in types:
-        rates = []
+    for i, shift in enumerate(types):
+        levels, rates = [], []
         for lv in LEVELS:
             sel = [o.success for o in outcomes if o.episode.type == shift and o.episode.level == lv]
-            rates.append(np.mean(sel) if sel else np.nan)
-        ax.plot(LEVELS, rates, marker="o", label=shift)
+            if sel:  # levels that ran only, joined, so a --levels 1,3,5 run still shows lines
+                levels.append(lv)
+                rates.append(np.mean(sel))
+        # Nudged sideways so that types with equal rates do not hide each other.
+        x = np.asarray(levels, dtype=float) + 0.05 * (i - (len(types) - 1) / 2)
+        ax.plot(x, rates, marker="o", label=shift)
     ax.set(xlabel="shift level", ylabel="success rate", ylim=(-0.03, 1.03), xticks=LEVELS)
     ax.set_title("Scripted agent on the built-in LIBERO-Spatial scene")
     ax.legend(fontsize=8, ncol=2)

@@ -2,8 +2,9 @@
 
 :class:`Perception` turns an ``agentview`` frame into a :class:`SceneEstimate`: image
 detections of the two black bowls, the white plate and ramekin, the red cookie box, the
-stove and the wooden cabinet, each back-projected through the *nominal* camera
-(:class:`~vlascope_gym.agents.scripted.camera.NominalCamera`) onto the height of the
+stove and the wooden cabinet, each back-projected through the agent's camera (the *nominal*
+one, :class:`~vlascope_gym.agents.scripted.camera.NominalCamera`, unless
+:mod:`~vlascope_gym.agents.scripted.calibration` fitted another) onto the height of the
 surface it stands on (:mod:`~vlascope_gym.agents.scripted.prior`).
 
 How each object is found (HSV, full 0-255 ranges; thresholds fitted on in-distribution

@@ -13,6 +13,7 @@ from vlascope_gym.agents.scripted.calibration import (
     Matches,
     calibrate,
     fit_camera,
+    hull_spread,
     landmark_matches,
 )
 from vlascope_gym.agents.scripted.camera import NominalCamera, PinholeCamera
@@ -46,23 +47,13 @@ def test_fit_recovers_a_moved_camera_from_exact_landmarks():
     true = PinholeCamera(SIZE, pos=turned.pos + [0.05, 0.0, -0.04], rotation=turned.rotation)
     model = np.stack(list(LANDMARKS.values()))
     uv = true.project(model)
-    shapes = tuple(
-        (outline, _hull_spread(true, outline)) for outline in calibration.SHAPES.values()
-    )
+    shapes = tuple((outline, hull_spread(true, outline)) for outline in calibration.SHAPES.values())
     matches = Matches(tuple(LANDMARKS), uv, model, shapes)
     fitted = fit_camera(matches, calibration._orbit(nominal, np.deg2rad(20.0)), nominal)
     assert np.linalg.norm(fitted.pos - true.pos) < 0.02
     assert np.abs(fitted.project(model) - uv).max() < 0.5
     # from the nominal pose alone the same fit still lands near the truth
     assert np.linalg.norm(fit_camera(matches, nominal, nominal).pos - true.pos) < 0.05
-
-
-def _hull_spread(camera, outline):
-    import cv2
-
-    hull = cv2.convexHull(camera.project(outline).astype(np.float32))
-    m = cv2.moments(hull)
-    return np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
 
 
 @pytest.mark.parametrize("task_id", [0, 4, 8])

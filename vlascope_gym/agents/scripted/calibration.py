@@ -44,6 +44,7 @@ __all__ = [
     "Matches",
     "CameraEstimate",
     "landmark_matches",
+    "hull_spread",
     "fit_camera",
     "calibrate",
 ]
@@ -165,19 +166,20 @@ def landmark_matches(scene: SceneEstimate) -> Matches:
     return Matches(tuple(names), np.reshape(uv, (-1, 2)), np.reshape(model, (-1, 3)), tuple(shapes))
 
 
-def _shape(camera: PinholeCamera, outline: np.ndarray) -> np.ndarray | None:
-    """``[sd_u, sd_v, corr * 10]`` (px) of the filled hull of the outline's image."""
+def hull_spread(camera: PinholeCamera, outline: np.ndarray) -> np.ndarray | None:
+    """Covariance ``(2, 2)`` (px^2) of the filled hull of the outline's image, as
+    :attr:`~.perception.Blob.spread` measures a blob; None if it is not all in front."""
     uv = camera.project(outline)
     if not np.all(np.isfinite(uv)):
         return None
-    hull = cv2.convexHull(uv.astype(np.float32))
-    m = cv2.moments(hull)
+    m = cv2.moments(cv2.convexHull(uv.astype(np.float32)))
     if m["m00"] <= 1e-6:
         return None
-    return _spread_features(np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"])
+    return np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
 
 
 def _spread_features(cov: np.ndarray) -> np.ndarray:
+    """``[sd_u, sd_v, corr * 10]`` (px) of a covariance: comparable in pixels."""
     su, sv = np.sqrt(max(cov[0, 0], 1e-9)), np.sqrt(max(cov[1, 1], 1e-9))
     return np.array([su, sv, 10.0 * cov[0, 1] / (su * sv)])
 
@@ -196,9 +198,12 @@ def _errors(camera: PinholeCamera, matches: Matches) -> np.ndarray:
     scale = 256.0 / camera.size
     out = [((camera.project(matches.model) - matches.uv) * scale).ravel()]
     for outline, spread in matches.shapes:
-        model = _shape(camera, outline)
-        seen = _spread_features(spread)
-        out.append(np.full(3, 256.0) if model is None else _SHAPE_WEIGHT * (model - seen) * scale)
+        model = hull_spread(camera, outline)
+        if model is None:
+            out.append(np.full(3, 256.0))
+        else:
+            diff = _spread_features(model) - _spread_features(spread)
+            out.append(_SHAPE_WEIGHT * diff * scale)
     err = np.concatenate(out)
     return np.where(np.isfinite(err), err, 256.0)
 
@@ -248,9 +253,9 @@ def calibrate(image: np.ndarray, robot_state: np.ndarray, size: int) -> CameraEs
     """The camera for an episode, from its first ``agentview`` frame (env orientation)."""
     nominal = NominalCamera(size)
     matches = landmark_matches(Perception(size, nominal).perceive(image, robot_state))
-    rms_nominal = _rms(nominal, matches)
-    if len(matches) < _MIN_LANDMARKS or rms_nominal <= _AGREE_PX:
-        return CameraEstimate(nominal, False, len(matches), rms_nominal, rms_nominal, 0.0, 0.0)
+    kept = _kept(nominal, matches)
+    if len(matches) < _MIN_LANDMARKS or kept.rms_nominal <= _AGREE_PX:
+        return kept
     camera = _best_fit(matches, nominal, [_orbit(nominal, a) for a in _START_AZIMUTHS])
     # Detect again through the fitted camera: sizes and shapes judged on the right plane
     # find landmarks (or reject false ones) that the nominal camera misjudged.
@@ -258,9 +263,15 @@ def calibrate(image: np.ndarray, robot_state: np.ndarray, size: int) -> CameraEs
     if len(again) >= _MIN_LANDMARKS:
         matches = again
         camera = _best_fit(matches, nominal, [camera, nominal])
-    rms_nominal, rms = _rms(nominal, matches), _rms(camera, matches)
-    if not rms < rms_nominal:
-        return CameraEstimate(nominal, False, len(matches), rms_nominal, rms_nominal, 0.0, 0.0)
+    kept, rms = _kept(nominal, matches), _rms(camera, matches)
+    if not rms < kept.rms_nominal:
+        return kept
     turn = float(np.linalg.norm(_rotvec(camera.rotation @ nominal.rotation.T)))
     moved = float(np.linalg.norm(camera.pos - nominal.pos))
-    return CameraEstimate(camera, True, len(matches), rms_nominal, rms, turn, moved)
+    return CameraEstimate(camera, True, len(matches), kept.rms_nominal, rms, turn, moved)
+
+
+def _kept(nominal: PinholeCamera, matches: Matches) -> CameraEstimate:
+    """The estimate that keeps the nominal camera, judged on ``matches``."""
+    rms = _rms(nominal, matches)
+    return CameraEstimate(nominal, False, len(matches), rms, rms, 0.0, 0.0)

@@ -412,8 +412,8 @@ def test_kill_9_leaves_only_complete_rollouts(tmp_path):
     """SIGKILL a resuming writer at random moments; every accepted file is complete and valid."""
     rng = np.random.default_rng(0)
     kills, kills_mid_write, partial_before = 0, 0, set()
-    # A kill lands inside a write (a temporary file exists) about half the time; go on
-    # until two did, so that the case that matters is always exercised.
+    # Go on until two kills landed inside a write (a temporary file is left), so that the
+    # case that matters is always exercised.
     while kills < 6 or (kills_mid_write < 2 and kills < 20):
         kills += 1
         proc = subprocess.Popen(
@@ -422,11 +422,24 @@ def test_kill_9_leaves_only_complete_rollouts(tmp_path):
         )  # fmt: skip
         ready = proc.stdout.readline()  # wait until it is writing (imports take a while)
         assert ready == "ready\n", proc.stderr.read()
-        time.sleep(rng.uniform(0.05, 0.5))
+        # Let it finish a rollout, then kill it: every other time at a random moment of one
+        # rollout's duration (timed now, on this machine as loaded as it is), otherwise as
+        # soon as a new temporary file shows, aiming inside a write however short it is.
+        first = proc.stdout.readline()
+        start = time.perf_counter()
+        second = proc.stdout.readline()
+        if kills % 2:
+            time.sleep(rng.uniform(0.0, time.perf_counter() - start))
+        else:
+            deadline = time.perf_counter() + 5.0
+            while time.perf_counter() < deadline and not any(
+                is_partial(p) and p not in partial_before for p in tmp_path.iterdir()
+            ):
+                pass
         os.kill(proc.pid, signal.SIGKILL)
         out, err = proc.communicate()
         assert proc.returncode == -signal.SIGKILL, err
-        reported = {f"k{int(x):06d}" for x in out.split()}
+        reported = {f"k{int(x):06d}" for x in (first + second + out).split()}
         partial = {p for p in tmp_path.iterdir() if is_partial(p)}
         kills_mid_write += bool(partial - partial_before)  # this kill left a temporary file
         partial_before = partial

@@ -63,10 +63,18 @@ class Outcome:
 
 
 def plan(
-    tasks: list[int], inits: int, shifted: int, types: tuple[str, ...], levels: tuple[int, ...]
+    tasks: list[int],
+    inits: int,
+    shifted: int,
+    types: tuple[str, ...],
+    levels: tuple[int, ...],
+    with_id: bool = True,
 ) -> list[Episode]:
-    """The episodes: ``id`` over tasks x initial states, then ``shifted`` per (type, level)."""
-    episodes = [Episode(t, i, "id", None, seed=i) for t in tasks for i in range(inits)]
+    """The episodes: ``id`` over tasks x initial states (unless not ``with_id``), then
+    ``shifted`` per (type, level)."""
+    episodes = []
+    if with_id:
+        episodes = [Episode(t, i, "id", None, seed=i) for t in tasks for i in range(inits)]
     for a, shift in enumerate(types):
         for b, level in enumerate(levels):
             for j in range(shifted):
@@ -84,12 +92,12 @@ _AGENT = None
 _CAMERA_SIZE = 256
 
 
-def _init(camera_size: int, agent_seed: int) -> None:
+def _init(camera_size: int, agent_seed: int, proprioception: str = "relative") -> None:
     global _AGENT, _CAMERA_SIZE
     import vlascope_gym  # noqa: F401  (registers the env id in this process)
     from vlascope_gym.agents import ScriptedAgent
 
-    _AGENT = ScriptedAgent(seed=agent_seed)
+    _AGENT = ScriptedAgent(seed=agent_seed, proprioception=proprioception)
     _CAMERA_SIZE = camera_size
 
 
@@ -202,6 +210,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="processes (1 or 2)")
     p.add_argument("--camera-size", type=int, default=256)
     p.add_argument("--agent-seed", type=int, default=0)
+    p.add_argument(
+        "--proprioception",
+        choices=("relative", "absolute"),
+        default="relative",
+        help="how the agent reads robot_state (ScriptedAgent's argument)",
+    )
+    p.add_argument("--no-id", action="store_true", help="run the shifted cells only")
+    p.add_argument(
+        "--merge",
+        type=Path,
+        help="an earlier run's .json: its cells that this run does not cover join the table",
+    )
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/scripted_agent_rates.md"))
     p.add_argument("--dry-run", action="store_true", help="print the plan and its cost only")
     p.add_argument("--from-store", type=Path, help="tabulate this collected store instead")
@@ -215,7 +235,11 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--workers must be 1 or 2 (the machine has 2 cores); got {args.workers}")
     if not 1 <= args.inits <= 50 or args.shifted < 0:
         p.error("--inits must be in 1..50 and --shifted >= 0")
-    episodes = plan(args.tasks, args.inits, args.shifted, types, args.levels)
+    if args.merge is not None and not args.merge.is_file():
+        p.error(f"--merge needs an earlier run's .json records file; {args.merge} is not a file")
+    episodes = plan(args.tasks, args.inits, args.shifted, types, args.levels, not args.no_id)
+    if not episodes:
+        p.error("nothing to run: --no-id with --shifted 0")
     per_step = _STEP_SECONDS_256 * (args.camera_size / 256) ** 2 + 0.03
     estimate = len(episodes) * _MEAN_STEPS * per_step / args.workers / 3600
     print(
@@ -232,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     bar = tqdm(total=len(episodes), unit="ep", desc="episodes")
     if args.workers == 1:
-        _init(args.camera_size, args.agent_seed)
+        _init(args.camera_size, args.agent_seed, args.proprioception)
         for episode in episodes:
             outcomes.append(run_episode(episode))
             bar.update(1)
@@ -243,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
             args.workers,
             mp_context=context,
             initializer=_init,
-            initargs=(args.camera_size, args.agent_seed),
+            initargs=(args.camera_size, args.agent_seed, args.proprioception),
         ) as pool:
             # By task, so that each worker reuses its scene envs.
             by_task = sorted(episodes, key=lambda e: e.task_id)
@@ -256,19 +280,31 @@ def main(argv: list[str] | None = None) -> int:
     outcomes.sort(key=lambda o: order[o.episode])
     hours = (time.perf_counter() - start) / 3600
 
-    md = table(outcomes, types)
     act = np.concatenate([o.act_ms for o in outcomes])
     env = np.concatenate([o.env_ms for o in outcomes])
+    header = (
+        f"Scripted agent (seed {args.agent_seed}, {args.proprioception} proprioception) on "
+        f"vlascope/LiberoSpatial-v0 at {args.camera_size} px: tasks {args.tasks[0]}-"
+        f"{args.tasks[-1]}, in distribution {args.inits} initial states per task, "
+        f"{args.shifted} episodes per shifted (type, level) spread over the tasks. Cells: "
+        f"success rate (successes/episodes).\n"
+    )
+    if args.no_id:
+        header = header.replace(f"in distribution {args.inits} initial states per task, ", "")
+    if args.merge is not None:
+        kept = merged(outcomes, args.merge)
+        header += (
+            f"\nThe other cells ({len(kept)} episodes) are those of {args.merge}, an earlier "
+            "run that this one did not repeat.\n"
+        )
+        outcomes = kept + outcomes
+        ran = {o.episode.type for o in outcomes}
+        types = tuple(t for t in SHIFT_TYPES if t in ran)
+    md = table(outcomes, types)
     cost = (
         f"Cost per step (median over {len(act)} steps, {args.camera_size} px, {args.workers} "
         f"worker(s) on a shared machine): agent act {np.median(act):.1f} ms, env step "
         f"(render + physics) {np.median(env):.1f} ms; wall time {hours:.2f} h.\n"
-    )
-    header = (
-        f"Scripted agent (seed {args.agent_seed}) on vlascope/LiberoSpatial-v0 at "
-        f"{args.camera_size} px: tasks {args.tasks[0]}-{args.tasks[-1]}, in distribution "
-        f"{args.inits} initial states per task, {args.shifted} episodes per shifted "
-        f"(type, level) spread over the tasks. Cells: success rate (successes/episodes).\n"
     )
     print(md + "\n" + cost)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -278,6 +314,30 @@ def main(argv: list[str] | None = None) -> int:
     args.out.with_suffix(".json").write_text(json.dumps(records, indent=1))
     print(f"wrote {args.out}, {args.out.with_suffix('.png')}, {args.out.with_suffix('.json')}")
     return 0
+
+
+def merged(outcomes: list[Outcome], path: Path) -> list[Outcome]:
+    """The outcomes of the earlier run recorded in ``path`` whose (type, level) cell is not
+    among ``outcomes``'."""
+    try:
+        records = json.loads(path.read_text())
+        earlier = [
+            Outcome(
+                Episode(r["task_id"], r["init_state_id"], r["type"], r["level"], r["seed"]),
+                bool(r["success"]),
+                int(r["steps"]),
+                [],
+                [],
+            )
+            for r in records
+        ]
+    except (ValueError, KeyError, TypeError) as e:
+        raise SystemExit(
+            f"--merge {path}: expected the .json records this script writes (a list of "
+            f"episodes with task_id, init_state_id, type, level, seed, success, steps); {e!r}"
+        ) from None
+    cells = {(o.episode.type, o.episode.level) for o in outcomes}
+    return [o for o in earlier if (o.episode.type, o.episode.level) not in cells]
 
 
 def from_store(path: Path, out: Path) -> int:

@@ -96,3 +96,17 @@ def test_too_few_landmarks_keep_the_nominal_camera():
 def test_perception_rejects_a_camera_of_another_size():
     with pytest.raises(ValueError, match="camera is for 128 px frames, not 256 px"):
         Perception(256, NominalCamera(128))
+
+
+def test_a_fitted_camera_that_sees_the_cabinet_above_its_horizon_is_survived():
+    # A refit can tilt the camera so that the cabinet's top face back-projects nowhere (its
+    # rays never descend to the top's height): perception must still describe the frame.
+    image = np.full((SIZE, SIZE, 3), 128, np.uint8)
+    image[40:80, 60:160] = (205, 150, 95)  # lit wood (upright rows 176-216: the top face)
+    image[80:120, 60:160] = (120, 88, 58)  # shaded wood (the front)
+    image = np.ascontiguousarray(image[::-1])  # the env's orientation
+    looking_up = PinholeCamera(SIZE, pos=[0.0, 0.0, 1.5], rotation=np.diag([1.0, -1.0, -1.0]))
+    scene = Perception(SIZE, looking_up).perceive(image, np.zeros(8))
+    cabinet = scene.object("wooden_cabinet")
+    assert cabinet is not None and cabinet.area > 1000
+    assert not np.any(np.isfinite(cabinet.world))  # nowhere on the plane, and said so

@@ -121,7 +121,7 @@ class CollectConfig:
             path = str(Path(self.checkpoint).resolve())
             return {"name": "openvla", "checkpoint": path, "unnorm_key": self.unnorm_key}
         if self.agent == "scripted":
-            return {"name": "scripted", "seed": self.agent_seed}
+            return {"name": "scripted", "seed": self.agent_seed, "proprioception": "relative"}
         return {"name": "oracle"}
 
     def env_description(self) -> dict[str, Any]:

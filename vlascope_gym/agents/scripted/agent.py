@@ -6,7 +6,9 @@ the objects in the image (:mod:`.perception`), reads which bowl is meant
 goal are (re-estimated at every step while it approaches, frozen once its own hand hides
 them) and moves with :class:`~.motion.PickAndPlace`. On the first frame it checks its
 camera against the landmarks it knows and refits it if they disagree
-(:mod:`.calibration`).
+(:mod:`.calibration`). Like OpenVLA, it does not know where its hand starts: it takes the
+start to be LIBERO's home pose and tracks the hand by the motion it feels
+(:mod:`.odometry`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from vlascope_gym.agents.scripted.grounding import choose_target
 from vlascope_gym.agents.scripted.instruction import RELATIONS, Instruction, parse_instruction
 from vlascope_gym.agents.scripted.motion import PHASES, MotionState, PickAndPlace
 from vlascope_gym.agents.scripted.obstacles import obstacle_footprints
+from vlascope_gym.agents.scripted.odometry import HandOdometry
 from vlascope_gym.agents.scripted.perception import Perception, SceneEstimate
 from vlascope_gym.envs.tasks import TABLE_OFFSET, TABLE_REGIONS
 
@@ -38,7 +41,7 @@ _MASKS = ("dark", "core", "white", "red", "wood")
 REPRESENTATION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("phase one-hot (motion.PHASES)", len(PHASES)),
     ("phase progress: steps in phase / 50, clipped to 1", 1),
-    ("grip site position, world minus the table centre (m)", 3),
+    ("believed grip site position (.odometry), world minus the table centre (m)", 3),
     ("gripper opening: finger positions summed / 0.08", 1),
     ("believed target bowl bottom centre, world minus the table centre (m; 0 if none)", 3),
     ("believed goal centre, world minus the table centre (m; 0 if none)", 3),
@@ -58,6 +61,7 @@ REPRESENTATION_LAYOUT: tuple[tuple[str, int], ...] = (
 N_FEATURES = sum(n for _, n in REPRESENTATION_LAYOUT)
 
 _TABLE = np.asarray(TABLE_OFFSET, dtype=float)
+_PROPRIOCEPTION = ("relative", "absolute")
 _GATE = 0.03  # a detection farther than this from the belief is another object
 _WINDOW = 6  # the belief is the mean of this many recent detections
 
@@ -96,6 +100,15 @@ class ScriptedAgent:
     degrades its perception, a layout shift moves what it must find, a robot shift changes
     where it starts and a language shift can defeat its reading of the instruction.
 
+    OpenVLA takes no proprioception and was trained only from LIBERO's home pose, so with
+    ``proprioception="relative"`` (the default) the agent reads ``robot_state`` as
+    odometry: it believes the episode starts at home and tracks the hand by the motion
+    since the first frame (:class:`~.odometry.HandOdometry`). In distribution the start is
+    home and nothing changes; under a robot shift every reach is off by the start's
+    displacement. ``"absolute"`` reads the reported pose as it is (an agent with a VLA's
+    perception but a proprioceptive policy's knowledge of its hand, which robot shifts do
+    not disturb).
+
     On the first frame after ``reset`` it checks its camera against five landmarks it knows
     (:mod:`.calibration`) and, if they disagree, back-projects the episode through a camera
     fitted to them; ``calibration`` holds that estimate (a
@@ -125,6 +138,8 @@ class ScriptedAgent:
         d_h: size of ``representation`` (at least :data:`N_FEATURES`).
         d_embed: size of each half of ``initial``.
         gain: proportional gain of the motion (command units per metre of error).
+        proprioception: ``"relative"`` (the hand tracked from the home pose) or
+            ``"absolute"`` (the reported pose).
 
     Example:
         >>> import gymnasium as gym, vlascope_gym
@@ -137,7 +152,14 @@ class ScriptedAgent:
         ((7,), (256,), (512,))
     """
 
-    def __init__(self, seed: int = 0, d_h: int = 256, d_embed: int = 256, gain: float = 40.0):
+    def __init__(
+        self,
+        seed: int = 0,
+        d_h: int = 256,
+        d_embed: int = 256,
+        gain: float = 40.0,
+        proprioception: str = "relative",
+    ):
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative int; got {seed!r}")
         if isinstance(d_h, bool) or not isinstance(d_h, (int, np.integer)) or d_h < N_FEATURES:
@@ -145,7 +167,14 @@ class ScriptedAgent:
                 f"d_h must be an int >= {N_FEATURES} (the representation's documented "
                 f"features; see REPRESENTATION_LAYOUT); got {d_h!r}"
             )
+        if proprioception not in _PROPRIOCEPTION:
+            raise ValueError(
+                f"proprioception must be one of {_PROPRIOCEPTION} (the hand tracked from the "
+                f"home pose, or the reported pose); got {proprioception!r}"
+            )
         self.seed = int(seed)
+        self.proprioception = proprioception
+        self.odometry = HandOdometry() if proprioception == "relative" else None
         self.d_h = int(d_h)
         self.image_encoder = ImageEncoder(d_embed, seed=self.seed)
         self.text_encoder = TextEncoder(d_embed, seed=self.seed)
@@ -162,6 +191,8 @@ class ScriptedAgent:
     def reset(self) -> None:
         """Forget the episode; call it after each ``env.reset``."""
         self.motion.reset()
+        if self.odometry is not None:
+            self.odometry.reset()
         self.instruction: Instruction | None = None
         self.target: _Belief | None = None
         self.goal: _Belief | None = None
@@ -179,6 +210,8 @@ class ScriptedAgent:
         """The next step from one observation (``agentview_image``, ``robot_state``,
         ``instruction``)."""
         image, state, text = self._check_obs(obs)
+        if self.odometry is not None:
+            state = self.odometry(state)  # from here on, the pose the agent believes
         if self._view is None:
             size = image.shape[0]
             self.calibration = calibrate(image, state, size)

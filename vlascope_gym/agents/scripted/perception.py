@@ -381,6 +381,8 @@ class Perception:
         uv = np.stack([cols[lit] + 0.5, rows[lit] + 0.5], axis=1)
         pts = self.camera.back_project(uv, prior.CABINET_TOP)[:, :2]
         pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) < 20 * self._scale**2:  # a camera that sees the top above its horizon
+            return CabinetDetection(**vars(blob))
         c, s = np.cos(prior.CABINET_YAW), np.sin(prior.CABINET_YAW)
         axes = np.array([[c, -s], [s, c]])  # columns: the cabinet's local x (front) and y
         local = pts @ axes

@@ -54,6 +54,8 @@ __all__ = [
     "DRAWER_FLOOR",
     "ROBOT_BASE",
     "ROBOT_SHOULDER",
+    "HOME_GRIP_SITE",
+    "HOME_ROTATION",
 ]
 
 TABLE_Z = float(TABLE_OFFSET[2])
@@ -113,3 +115,11 @@ ROBOT_BASE = np.array([-0.66, 0.0, 0.912])
 
 ROBOT_SHOULDER = ROBOT_BASE + [0.0, 0.0, 0.33]
 """Roughly where the arm rises from: the upper arm is always between it and the hand."""
+
+HOME_GRIP_SITE = np.array([-0.2084584, 0.0, 1.1732652])
+"""World position of the grip site in LIBERO's home pose, where every LIBERO-Spatial
+episode starts (the robot's initial joint positions; the same in every task and init
+state)."""
+
+HOME_ROTATION = np.array([-2.1920543, -2.1931341, 0.0622711])
+"""The hand's orientation (axis-angle, world frame) in that home pose: pointing down."""

@@ -110,3 +110,28 @@ def test_a_fitted_camera_that_sees_the_cabinet_above_its_horizon_is_survived():
     cabinet = scene.object("wooden_cabinet")
     assert cabinet is not None and cabinet.area > 1000
     assert not np.any(np.isfinite(cabinet.world))  # nowhere on the plane, and said so
+
+
+def test_objects_seen_above_a_fitted_cameras_horizon_are_not_reached_for():
+    # The same badly fitted camera puts a bowl nowhere on the table: the agent must not take
+    # a non-finite position as its target (it would command NaN).
+    from vlascope_gym.agents import ScriptedAgent
+
+    upright = np.full((SIZE, SIZE, 3), 128, np.uint8)
+    upright[150:180, 100:140] = 40  # a dark bowl ...
+    upright[158:172, 110:130] = 5  # ... with its shaded inside
+    obs = {
+        "agentview_image": np.ascontiguousarray(upright[::-1]),
+        "robot_state": np.array([-0.2, 0.0, 1.17, 3.14, 0.0, 0.0, 0.04, -0.04], np.float32),
+        "instruction": "pick up the black bowl next to the plate and place it on the plate",
+    }
+    looking_up = PinholeCamera(SIZE, pos=[0.0, 0.0, 1.5], rotation=np.diag([1.0, -1.0, -1.0]))
+    view = Perception(SIZE, looking_up)
+    scene = view.perceive(obs["agentview_image"], obs["robot_state"])
+    assert scene.bowls and not np.all(np.isfinite(scene.bowls[0].world))
+    agent = ScriptedAgent(seed=0)
+    agent._view = view  # as if calibration had adopted this camera
+    for _ in range(3):
+        step = agent.act(obs)
+        assert np.all(np.isfinite(step.command)) and np.all(np.isfinite(step.representation))
+    assert agent.target is None  # it keeps looking

@@ -46,7 +46,13 @@ def obstacle_footprints(scene: SceneEstimate, exclude: int | None = None) -> lis
             # The opening is judged only roughly (the drawer's far walls hide below the lit
             # top): an open drawer is taken to be open by its usual amount.
             out += _drawer_walls(cabinet.world[:2], yaw, prior.DRAWER_OPEN)
-    return out
+    # An object a badly fitted camera sees above its horizon is nowhere on the table.
+    return [f for f in out if _placed(f)]
+
+
+def _placed(footprint: tuple) -> bool:
+    """Whether a footprint's centre and top are finite numbers."""
+    return bool(np.all(np.isfinite(footprint[1])) and np.isfinite(footprint[-1]))
 
 
 def _drawer_walls(centre: np.ndarray, yaw: float, opening: float) -> list[tuple]:

@@ -272,11 +272,13 @@ def plot_risk_curves(records: list[dict], path: Path, alarm: dict | None) -> Non
     if alarm is not None:
         first, last = alarm["steps"]
         ax.hlines(alarm["threshold"], first, last, colors="gray", linestyles="--", lw=1.2)
+        high = alarm["threshold"] > 0.9  # no room above it, under the title: write below
         ax.text(
             first,
-            alarm["threshold"] + 0.012,
-            f"conformal alarm threshold (alpha {alarm['alpha']}, steps {first}-{last})",
-            va="bottom",
+            alarm["threshold"] + (-0.012 if high else 0.012),
+            f"conformal alarm threshold {alarm['threshold']:.3f} (alpha {alarm['alpha']}, "
+            f"steps {first}-{last})",
+            va="top" if high else "bottom",
             fontsize=8,
             color="gray",
         )

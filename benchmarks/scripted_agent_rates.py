@@ -282,15 +282,13 @@ def main(argv: list[str] | None = None) -> int:
 
     act = np.concatenate([o.act_ms for o in outcomes])
     env = np.concatenate([o.env_ms for o in outcomes])
+    ident = "" if args.no_id else f"in distribution {args.inits} initial states per task, "
     header = (
         f"Scripted agent (seed {args.agent_seed}, {args.proprioception} proprioception) on "
         f"vlascope/LiberoSpatial-v0 at {args.camera_size} px: tasks {args.tasks[0]}-"
-        f"{args.tasks[-1]}, in distribution {args.inits} initial states per task, "
-        f"{args.shifted} episodes per shifted (type, level) spread over the tasks. Cells: "
-        f"success rate (successes/episodes).\n"
+        f"{args.tasks[-1]}, {ident}{args.shifted} episodes per shifted (type, level) spread "
+        f"over the tasks. Cells: success rate (successes/episodes).\n"
     )
-    if args.no_id:
-        header = header.replace(f"in distribution {args.inits} initial states per task, ", "")
     if args.merge is not None:
         kept = merged(outcomes, args.merge)
         header += (

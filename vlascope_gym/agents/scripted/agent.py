@@ -66,11 +66,6 @@ _GATE = 0.03  # a detection farther than this from the belief is another object
 _WINDOW = 6  # the belief is the mean of this many recent detections
 
 
-def _placed(position: np.ndarray) -> bool:
-    """Whether a perceived position is somewhere (finite)."""
-    return bool(np.all(np.isfinite(position)))
-
-
 class _Belief:
     """Where one object is: the mean of its last few accepted detections."""
 
@@ -263,7 +258,7 @@ class ScriptedAgent:
         if self.target is None:
             choice = choose_target(self.instruction, scene, self._rng)
             # A bowl a badly fitted camera sees above its horizon cannot be reached for.
-            if choice.index is not None and _placed(scene.bowls[choice.index].world):
+            if choice.index is not None and scene.bowls[choice.index].placed:
                 bowl = scene.bowls[choice.index]
                 self._target_index = choice.index
                 self.target = _Belief(bowl.world, bowl.support, k)
@@ -284,7 +279,7 @@ class ScriptedAgent:
         if self.motion.phase_name in ("lower", "release", "retreat"):
             return
         plate = scene.plate
-        seen = plate is not None and not plate.occluded and _placed(plate.world)
+        seen = plate is not None and not plate.occluded and plate.placed
         if self.goal is None:
             if seen:
                 self.goal = _Belief(plate.world, "table", k)

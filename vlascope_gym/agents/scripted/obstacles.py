@@ -22,37 +22,36 @@ _OPEN = 0.03  # wood this far past the cabinet's front means the drawer is open
 
 
 def obstacle_footprints(scene: SceneEstimate, exclude: int | None = None) -> list[tuple]:
-    """Footprints of every perceived object but the bowl ``scene.bowls[exclude]``."""
+    """Footprints of every perceived object but the bowl ``scene.bowls[exclude]``; objects a
+    badly fitted camera puts nowhere on the table (not ``placed``) are left out."""
     out = []
     for i, bowl in enumerate(scene.bowls):
-        if i != exclude:
+        if i != exclude and bowl.placed:
             top = bowl.world[2] + prior.BOWL_HEIGHT
             out.append(disc_footprint(bowl.world, prior.BOWL_RIM_RADIUS, top))
-    if scene.plate is not None:
+
+    def seen(blob) -> bool:
+        return blob is not None and blob.placed
+
+    if seen(scene.plate):
         out.append(disc_footprint(scene.plate.world, prior.PLATE_RADIUS, prior.PLATE_TOP + 0.008))
-    if scene.ramekin is not None:
+    if seen(scene.ramekin):
         out.append(disc_footprint(scene.ramekin.world, prior.RAMEKIN_RADIUS, prior.RAMEKIN_TOP))
-    if scene.cookie_box is not None:
+    if seen(scene.cookie_box):
         box = scene.cookie_box
         out.append(box_footprint(box.world, prior.BOX_YAW, prior.BOX_HALF[:2], prior.BOX_TOP))
-    if scene.flat_stove is not None:
+    if seen(scene.flat_stove):
         stove = scene.flat_stove
         out.append(box_footprint(stove.world, 0.0, prior.STOVE_HALF[:2], prior.STOVE_TOP))
     cabinet = scene.wooden_cabinet
-    if cabinet is not None:
+    if seen(cabinet):
         yaw = prior.CABINET_YAW
         out.append(box_footprint(cabinet.world, yaw, prior.CABINET_HALF[:2], prior.CABINET_TOP))
         if cabinet.drawer_opening > _OPEN:
             # The opening is judged only roughly (the drawer's far walls hide below the lit
             # top): an open drawer is taken to be open by its usual amount.
             out += _drawer_walls(cabinet.world[:2], yaw, prior.DRAWER_OPEN)
-    # An object a badly fitted camera sees above its horizon is nowhere on the table.
-    return [f for f in out if _placed(f)]
-
-
-def _placed(footprint: tuple) -> bool:
-    """Whether a footprint's centre and top are finite numbers."""
-    return bool(np.all(np.isfinite(footprint[1])) and np.isfinite(footprint[-1]))
+    return out
 
 
 def _drawer_walls(centre: np.ndarray, yaw: float, opening: float) -> list[tuple]:

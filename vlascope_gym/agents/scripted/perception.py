@@ -93,6 +93,12 @@ class Blob:
     world: np.ndarray
     spread: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
 
+    @property
+    def placed(self) -> bool:
+        """Whether ``world`` is somewhere: a camera (a badly fitted one) that sees the blob
+        above its horizon puts it nowhere on the object's plane."""
+        return bool(np.all(np.isfinite(self.world)))
+
 
 @dataclass
 class BowlDetection(Blob):

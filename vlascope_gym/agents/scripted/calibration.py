@@ -172,10 +172,36 @@ def hull_spread(camera: PinholeCamera, outline: np.ndarray) -> np.ndarray | None
     uv = camera.project(outline)
     if not np.all(np.isfinite(uv)):
         return None
-    m = cv2.moments(cv2.convexHull(uv.astype(np.float32)))
-    if m["m00"] <= 1e-6:
+    return _polygon_covariance(uv[_hull_order(uv)])
+
+
+def _hull_order(uv: np.ndarray) -> np.ndarray:
+    """Indices of the convex hull's vertices of ``uv (n, 2)``, in order round it."""
+    return cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()
+
+
+def _polygon_covariance(poly: np.ndarray) -> np.ndarray | None:
+    """Covariance of the area of a simple polygon ``(n, 2)``, in float64 (Green's theorem).
+
+    The camera fit differentiates this by finite differences of about 1e-8 of a pixel, so it
+    must be smooth at that scale: OpenCV's moments of float32 points are not (their rounding,
+    1e-5 px, turned the Jacobian into noise and the fit into a local minimum on some numpy and
+    scipy versions). Only the hull's vertex order comes from OpenCV; it changes in jumps, and
+    where it does the area moments are continuous.
+    """
+    p = poly - poly.mean(axis=0)  # centred: the products below lose nothing to cancellation
+    x, y = p[:, 0], p[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2.0
+    if abs(area) <= 1e-6:
         return None
-    return np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
+    cx = ((x + xn) * cross).sum() / (6.0 * area)
+    cy = ((y + yn) * cross).sum() / (6.0 * area)
+    sxx = ((x * x + x * xn + xn * xn) * cross).sum() / (12.0 * area) - cx * cx
+    syy = ((y * y + y * yn + yn * yn) * cross).sum() / (12.0 * area) - cy * cy
+    sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cross).sum() / (24.0 * area) - cx * cy
+    return np.array([[sxx, sxy], [sxy, syy]])
 
 
 def _spread_features(cov: np.ndarray) -> np.ndarray:

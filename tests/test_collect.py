@@ -81,7 +81,8 @@ def test_argument_parsing(parse, text, expected):
 @pytest.mark.parametrize(
     ("parse", "text", "match"),
     [
-        (parse_tasks, "0-12", r"unknown task id\(s\) \[10, 11, 12\]"),
+        (parse_tasks, "0-12", r"task ids must be in 0-9 .* '0-12' has 10, 11, 12$"),
+        (parse_tasks, "0-99", r"has 10, 11, 12, \.\.\. \(90 in all\)$"),
         (parse_tasks, "5-2", "ranges like 0-9"),
         (parse_tasks, "one", "ranges like 0-9"),
         (parse_shard, "0/4", "1 <= I <= N"),
@@ -92,6 +93,22 @@ def test_argument_parsing(parse, text, expected):
 def test_bad_arguments(parse, text, match):
     with pytest.raises(argparse.ArgumentTypeError, match=match):
         parse(text)
+
+
+def test_usage_errors_come_before_any_work(tmp_path, capsys):
+    from vlascope_gym.cli import main
+
+    for argv, message in [
+        (["--agent", "openvla"], "--agent openvla needs --checkpoint PATH"),
+        (["--agent", "oracle", "--checkpoint", str(tmp_path)], "--checkpoint is for --agent"),
+        (["--tasks", "0-99"], "task ids must be in 0-9"),
+    ]:
+        with pytest.raises(SystemExit) as exit_info:
+            main(["collect", *argv, "--out", str(tmp_path / "store")])
+        out, err = capsys.readouterr()
+        assert exit_info.value.code == 2 and out == ""  # nothing printed before the error
+        assert err.splitlines()[-1].startswith("vlascope collect: error: ") and message in err
+    assert not (tmp_path / "store").exists()
 
 
 def test_the_command_offers_every_agent():
@@ -134,7 +151,7 @@ def test_collect_records_the_protocol(reference):
         assert r.shift["type"] == spec.type and 1 <= r.T <= 10
         assert r.z0.shape == (6,) and r.representations.shape == (r.T, 11)  # the oracle's
     m = ds.manifest
-    assert m.agent == {"name": "oracle"}
+    assert m.agent == {"name": "oracle", "version": 1, "config": {"gain": 40.0}}
     assert m.env["kwargs"] == {"camera_size": 32, "max_steps": 10}
     assert m.shifts["seed"] == 3 and m.shifts["protocol"] == "ShiftSampler"
 

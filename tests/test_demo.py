@@ -6,6 +6,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from vlascope_gym import scoring
@@ -60,5 +61,9 @@ def test_demo_small(tmp_path, capsys):
 
 
 def test_demo_with_a_bundle_that_does_not_load(tmp_path, capsys):
-    assert vlascope(["demo", "--bundle", str(tmp_path / "none"), "--out", str(tmp_path)]) == 2
-    assert "cannot load the bundle" in capsys.readouterr().out
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        vlascope(["demo", "--bundle", str(tmp_path / "empty"), "--out", str(tmp_path)])
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert exit_info.value.code == 2 and err.startswith("vlascope demo: error: --bundle ")
+    assert "`vlascope train DATA --out MODELS` writes a bundle" in err

@@ -43,13 +43,17 @@ def test_the_command_writes_one_picture(cells, tmp_path, capsys, monkeypatch):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--task", "12"], "task"),
-        (["--init-state", "50"], "init-state"),
-        (["--out", "g.jpg"], ".png"),
+        (["--task", "12"], "argument --task: task ids must be in 0-9"),
+        (["--task", "99"], "argument --task: task ids must be in 0-9"),
+        (["--init-state", "50"], "argument --init-state: --init-state must be an int in 0-49"),
+        (["--size", "8"], "--size must be an int in 32-1024"),
+        (["--out", "g.jpg"], "--out must name a .png file"),
     ],
 )
-def test_gallery_refuses_bad_arguments(argv, message):
+def test_gallery_refuses_bad_arguments(argv, message, capsys):
     assert COMMANDS["gallery"][0] == "vlascope_gym.perturb.gallery"
-    args = build_parser().parse_args(["gallery", *argv])
-    with pytest.raises(SystemExit, match=message):
-        args._run(args)
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args(["gallery", *argv])
+    err = capsys.readouterr().err.splitlines()
+    assert exit_info.value.code == 2
+    assert err[-1].startswith("vlascope gallery: error: ") and message in err[-1]

@@ -94,6 +94,8 @@ def test_sizes_are_configurable_and_checked(first_frames):
         ScriptedAgent(d_embed=0)
     with pytest.raises(ValueError, match="seed must be a non-negative int"):
         ScriptedAgent(seed=-1)
+    with pytest.raises(ValueError, match="encoder_seed"):
+        ScriptedAgent(encoder_seed=True)
 
 
 def test_bad_observations_get_clear_errors(first_frames):
@@ -141,9 +143,15 @@ def test_deterministic_given_the_seed(first_frames):
         for field in ("action", "command", "representation", "initial"):
             u, v = getattr(x, field), getattr(y, field)
             assert (u is None and v is None) or np.array_equal(u, v)
+    # The policy seed changes guesses only: the embeddings are the agent's fixed weights.
     other = ScriptedAgent(seed=4).act(observations[0])
-    assert not np.allclose(other.initial, a[0].initial)
-    np.testing.assert_array_equal(other.command, a[0].command)  # the policy is the same
+    np.testing.assert_array_equal(other.initial, a[0].initial)
+    np.testing.assert_array_equal(other.representation, a[0].representation)
+    np.testing.assert_array_equal(other.command, a[0].command)
+    assert ScriptedAgent(seed=4).identity == ScriptedAgent(seed=3).identity
+    reweighted = ScriptedAgent(seed=3, encoder_seed=1)
+    assert not np.allclose(reweighted.act(observations[0]).initial, a[0].initial)
+    assert reweighted.identity["config"]["encoder_seed"] == 1
 
 
 def test_acts_on_observations_alone():

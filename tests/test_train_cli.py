@@ -52,6 +52,17 @@ def test_it_writes_a_loadable_bundle_with_the_alarm(trained):
     assert conformal_alarm(scorer.manifest).threshold == alarm["threshold"]
     assert manifest["training_summary"]["n_rollouts"] == 3 * (6 + 7 * 3)
     assert manifest["metadata"]["data"] == str(store)
+    # the agent the store records, which RiskMonitorWrapper checks the user's agent against
+    assert manifest["agent"] == {"name": "synthetic"}
+
+
+def test_the_bundle_records_the_agent_without_its_policy_seed():
+    from vlascope_gym.agents import ScriptedAgent
+    from vlascope_gym.train import _trained_agent
+
+    store_agent = {**ScriptedAgent(seed=5).identity, "seed": 5}
+    assert _trained_agent(store_agent) == ScriptedAgent(seed=0).identity
+    assert _trained_agent({}) is None and _trained_agent({"name": 3}) is None
 
 
 def test_the_threshold_is_the_conformal_quantile_of_held_out_successes(trained):

@@ -11,6 +11,25 @@ import argparse
 import importlib
 import sys
 
+
+class UsageError(Exception):
+    """A command's arguments are wrong in a way their parsers cannot see alone (e.g. one
+    option needs another): reported like argparse's own errors, exit status 2."""
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the commands' docstrings as written and shows every option's default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        shown = not (default is None or default is False or default is argparse.SUPPRESS)
+        shown = shown and not action.required
+        if shown and "default" not in text and action.option_strings:
+            text += " (default: %(default)s)"
+        return text
+
+
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("vlascope_gym.demo", "run monitored episodes on the built-in scene (the main job)"),
@@ -30,9 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=help_text, description=module.__doc__)
+        p = sub.add_parser(
+            name, help=help_text, description=module.__doc__, formatter_class=HelpFormatter
+        )
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _parser=p)
     return parser
 
 
@@ -42,7 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    return int(args._run(args) or 0)
+    try:
+        return int(args._run(args) or 0)
+    except UsageError as err:
+        args._parser.error(str(err))  # prints usage and "vlascope CMD: error: ...", exits 2
 
 
 if __name__ == "__main__":

@@ -20,7 +20,16 @@ import argparse
 import re
 from pathlib import Path
 
-__all__ = ["add_arguments", "parse_shard", "parse_tasks", "parse_types", "run"]
+__all__ = [
+    "add_arguments",
+    "bounded_int",
+    "count",
+    "parse_shard",
+    "parse_tasks",
+    "parse_types",
+    "positive_int",
+    "run",
+]
 
 DEFAULT_OUT = Path("vlascope_out") / "rollouts"
 # vlascope_gym.data.collection.AGENTS, spelled out: importing the data package here would
@@ -42,11 +51,30 @@ def parse_tasks(text: str) -> list[int]:
             )
         tasks.update(range(int(m[1]), int(m[2] or m[1]) + 1))
     if not tasks <= valid:
+        bad = sorted(tasks - valid)
+        shown = ", ".join(map(str, bad[:3])) + (
+            f", ... ({len(bad)} in all)" if len(bad) > 3 else ""
+        )
         raise argparse.ArgumentTypeError(
-            f"unknown task id(s) {sorted(tasks - valid)}: the built-in scene has tasks "
-            f"{min(valid)}-{max(valid)}"
+            f"task ids must be in {min(valid)}-{max(valid)} (the built-in scene's "
+            f"{len(valid)} LIBERO-Spatial tasks); {text!r} has {shown}"
         )
     return sorted(tasks)
+
+
+def bounded_int(low: int, high: int, what: str):
+    """An argparse ``type`` that takes an int in ``[low, high]`` and names the range."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{what} must be an int in {low}-{high}; got {text!r}")
+        return value
+
+    return parse
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -75,7 +103,7 @@ def parse_types(text: str) -> tuple[str, ...]:
     return tuple(t for t in SHIFT_TYPES if t in names)
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -85,7 +113,7 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _count(text: str) -> int:
+def count(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -107,36 +135,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run an OpenVLA checkpoint's own model code (needed for the real checkpoints)",
     )
     parser.add_argument(
-        "--tasks", type=parse_tasks, default=list(range(10)), help="task ids, e.g. 0-9 or 0,3,5"
+        "--tasks", type=parse_tasks, default="0-9", help="task ids, e.g. 0-9 or 0,3,5"
     )
     parser.add_argument(
-        "--id-per-task", type=_count, default=50, help="in-distribution episodes per task"
+        "--id-per-task", type=count, default=50, help="in-distribution episodes per task"
     )
     parser.add_argument(
-        "--ood-per-type", type=_count, default=20, help="episodes per shift type per task"
+        "--ood-per-type", type=count, default=20, help="episodes per shift type per task"
     )
     parser.add_argument(
-        "--types", type=parse_types, default="all", help="shift types, e.g. camera,light (all)"
+        "--types", type=parse_types, default="all", help="shift types, e.g. camera,light, or all"
     )
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="store directory")
+    parser.add_argument("--workers", type=positive_int, default=1, help="processes")
     parser.add_argument(
-        "--out", type=Path, default=DEFAULT_OUT, help=f"store directory (default ./{DEFAULT_OUT})"
+        "--shard", type=parse_shard, default="1/1", help="I/N: take the I-th of N shares"
     )
-    parser.add_argument("--workers", type=_positive_int, default=1, help="processes (default 1)")
+    parser.add_argument("--camera-size", type=positive_int, default=256, help="render side (px)")
     parser.add_argument(
-        "--shard", type=parse_shard, default=(1, 1), help="I/N: take the I-th of N shares"
+        "--max-steps", type=positive_int, default=220, help="action budget (LIBERO's is 220)"
     )
-    parser.add_argument("--camera-size", type=_positive_int, default=256, help="render side (px)")
+    parser.add_argument("--seed", type=count, default=0, help="protocol (and scripted agent) seed")
     parser.add_argument(
-        "--max-steps", type=_positive_int, default=220, help="action budget (LIBERO's: 220)"
-    )
-    parser.add_argument("--seed", type=_count, default=0, help="protocol (and scripted agent) seed")
-    parser.add_argument(
-        "--limit", type=_count, default=None, help="record at most this many, then stop"
+        "--limit", type=count, default=None, help="record at most this many, then stop"
     )
     parser.add_argument("--frames", action="store_true", help="store JPEG frames too")
 
 
 def run(args: argparse.Namespace) -> int:
+    from vlascope_gym.cli import UsageError
+
+    if args.agent == "openvla" and args.checkpoint is None:
+        raise UsageError(
+            "--agent openvla needs --checkpoint PATH: a local OpenVLA checkpoint directory, "
+            "or a TinyVLA one made by TinyVLA(...).save_pretrained(PATH)"
+        )
+    if args.agent != "openvla" and args.checkpoint is not None:
+        raise UsageError(f"--checkpoint is for --agent openvla, not --agent {args.agent}")
+
     from vlascope_gym.data.collection import collect, summary_table
     from vlascope_gym.data.errors import StoreMismatchError
     from vlascope_gym.perturb import ShiftSampler

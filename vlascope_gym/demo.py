@@ -31,7 +31,7 @@ CHECKPOINTS = (10, 30, 60)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vlascope_gym.collect import parse_tasks, parse_types
+    from vlascope_gym.collect import count, parse_tasks, parse_types, positive_int
 
     parser.add_argument(
         "--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default ./{DEFAULT_OUT})"
@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"shift types, one episode each per task (default {DEFAULT_TYPES})",
     )
     parser.add_argument(
-        "--id-episodes", type=int, default=1, help="in-distribution episodes per task (default 1)"
+        "--id-episodes", type=count, default=1, help="in-distribution episodes per task (default 1)"
     )
     parser.add_argument(
         "--seed", type=int, default=DEMO_SEED, help=f"protocol seed (default {DEMO_SEED})"
@@ -59,7 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-steps", type=int, default=220, help="action budget (default 220)")
     parser.add_argument(
-        "--workers", type=int, default=2, help="episodes run in this many processes (default 2)"
+        "--workers",
+        type=positive_int,
+        default=2,
+        help="episodes run in this many processes (default 2)",
     )
     parser.add_argument(
         "--bundle", default="builtin", help="a bundle directory (default: the built-in one)"
@@ -70,6 +73,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="scripted",
         help="the policy (the oracle needs a bundle trained on its rollouts)",
     )
+
+
+def _agent_mismatch(recorded: Any, name: str, seed: int) -> list[str]:
+    """How the demo's agent differs from the one the bundle records (empty: it matches)."""
+    from vlascope_gym.agents.base import identity_mismatch
+
+    if not isinstance(recorded, dict):
+        return []
+    if name == "oracle":
+        from vlascope_gym.agents.oracle import oracle_identity
+
+        return identity_mismatch(recorded, oracle_identity())
+    from vlascope_gym.agents.scripted import ScriptedAgent
+
+    return identity_mismatch(recorded, ScriptedAgent(seed=seed).identity)
 
 
 def _make_agent(name: str, env: Any, seed: int):
@@ -342,18 +360,24 @@ def run(args: argparse.Namespace) -> int:
 
     import vlascope_gym  # noqa: F401  (registers the env id)
     from vlascope_gym import scoring
+    from vlascope_gym.cli import UsageError
     from vlascope_gym.perturb import ShiftSampler
 
     start = time.monotonic()
-    if args.id_episodes < 0:
-        raise SystemExit(f"vlascope demo: --id-episodes must be >= 0; got {args.id_episodes}")
-    if args.workers < 1:
-        raise SystemExit(f"vlascope demo: --workers must be >= 1; got {args.workers}")
     try:
         scorer = scoring.load(args.bundle)
     except (OSError, ValueError) as err:
-        print(f"vlascope demo: cannot load the bundle {args.bundle!r}: {err}")
-        return 2
+        raise UsageError(
+            f"--bundle {args.bundle}: cannot load it: {err} (`vlascope train DATA --out "
+            "MODELS` writes a bundle; the default, 'builtin', is the one shipped in the package)"
+        ) from None
+    problems = _agent_mismatch(scorer.manifest.get("agent"), args.agent, args.seed)
+    if problems:
+        raise UsageError(
+            f"the bundle {scorer.path} was trained on another agent than --agent {args.agent} "
+            f"({'; '.join(problems)}); pass the agent it records (manifest.json 'agent': "
+            f"{scorer.manifest['agent']}) or a bundle trained on {args.agent}'s rollouts"
+        )
     protocol = ShiftSampler(
         args.tasks, id_per_task=args.id_episodes, ood_per_type=1, seed=args.seed, types=args.types
     )

@@ -33,6 +33,14 @@ def _fmt(x) -> str:
     return "undefined" if x is None else f"{x:.4f}"
 
 
+def _trained_agent(store_agent: dict) -> dict | None:
+    """The bundle's ``agent`` record: the store's agent without its policy seed (which
+    changes no embedding); None for a store whose agent entry names no agent."""
+    if not isinstance(store_agent, dict) or not isinstance(store_agent.get("name"), str):
+        return None
+    return {k: v for k, v in store_agent.items() if k in ("name", "version", "config")}
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
@@ -70,7 +78,12 @@ def run(args: argparse.Namespace) -> int:
 
     stages.set_postfix_str(_STAGES[2])
     metadata = {"data": str(args.data), "n_rollouts": len(s.dataset)}
-    path = fitted.export(args.out, metadata=metadata, alarm=alarm and alarm.to_manifest())
+    path = fitted.export(
+        args.out,
+        metadata=metadata,
+        alarm=alarm and alarm.to_manifest(),
+        agent=_trained_agent(s.dataset.manifest.agent),
+    )
     stages.update()
     stages.close()
 

@@ -273,6 +273,35 @@ class OpenVLAAgent:
         self.last_step: AgentStep | None = None
         self._need_initial = True
 
+    @property
+    def d_h(self) -> int:
+        """Length of ``representation``: a final-layer hidden state."""
+        return self.d_model
+
+    @property
+    def z0_dim(self) -> int:
+        """Length of ``initial``: mean image-patch and mean text-token embeddings."""
+        return 2 * self.d_model
+
+    @property
+    def identity(self) -> dict:
+        """What a bundle records of this agent (see :func:`~vlascope_gym.agents.base.
+        agent_identity`): the checkpoint (its directory's name and its language model's
+        shape) and the settings that change what the agent sees and decodes."""
+        config = self.model.config
+        source = str(getattr(config, "_name_or_path", "") or "")
+        return {
+            "name": "openvla",
+            "version": 1,
+            "config": {
+                "checkpoint": os.path.basename(os.path.normpath(source)) if source else None,
+                "d_model": self.d_model,
+                "vocab_size": int(config.text_config.vocab_size),
+                "unnorm_key": self.unnorm_key,
+                "center_crop": self.center_crop,
+            },
+        }
+
     @classmethod
     def from_pretrained(
         cls,

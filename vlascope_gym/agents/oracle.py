@@ -28,6 +28,11 @@ from vlascope_gym.agents.grasp import (
 __all__ = ["OracleAgent", "PHASES"]
 
 
+def oracle_identity(gain: float = 40.0) -> dict:
+    """:attr:`OracleAgent.identity` without an env to build one on."""
+    return {"name": "oracle", "version": 1, "config": {"gain": float(gain)}}
+
+
 class OracleAgent:
     """Picks up the task's target and puts it on the goal, from privileged simulator state.
 
@@ -86,6 +91,12 @@ class OracleAgent:
         self.gain = float(gain)
         self.last_step: AgentStep | None = None
         self.reset()
+
+    @property
+    def identity(self) -> dict:
+        """What a bundle records of this agent (see :func:`~vlascope_gym.agents.base.
+        agent_identity`)."""
+        return oracle_identity(self.gain)
 
     def reset(self) -> None:
         """Forget the episode; call it after each ``env.reset``."""

@@ -121,8 +121,12 @@ class CollectConfig:
             path = str(Path(self.checkpoint).resolve())
             return {"name": "openvla", "checkpoint": path, "unnorm_key": self.unnorm_key}
         if self.agent == "scripted":
-            return {"name": "scripted", "seed": self.agent_seed, "proprioception": "relative"}
-        return {"name": "oracle"}
+            from vlascope_gym.agents.scripted import ScriptedAgent
+
+            return {**ScriptedAgent(seed=self.agent_seed).identity, "seed": self.agent_seed}
+        from vlascope_gym.agents.oracle import oracle_identity
+
+        return oracle_identity()
 
     def env_description(self) -> dict[str, Any]:
         """The env part of ``dataset.json`` (the task is in each rollout)."""

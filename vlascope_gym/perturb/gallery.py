@@ -14,16 +14,41 @@ import textwrap
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", type=int, default=0, help="LIBERO-Spatial task id, 0-9")
-    parser.add_argument("--out", default="gallery.png", help="PNG file to write")
-    parser.add_argument("--size", type=int, default=256, help="frame size in pixels")
+    from vlascope_gym.collect import bounded_int
+
+    parser.add_argument("--task", type=_task, default=0, help="LIBERO-Spatial task id, 0-9")
+    parser.add_argument("--out", type=_png_path, default="gallery.png", help="PNG file to write")
+    parser.add_argument(
+        "--size", type=bounded_int(32, 1024, "--size"), default=256, help="frame size in pixels"
+    )
     parser.add_argument(
         "--seed", type=int, default=0, help="base reset seed (the level-l cells use seed + l)"
     )
-    parser.add_argument("--init-state", type=int, default=0, help="initial state id, 0-49")
+    parser.add_argument("--init-state", type=_init_state, default=0, help="initial state id, 0-49")
     parser.add_argument(
         "--levels", action="store_true", help="also print the table of what each level means"
     )
+
+
+def _task(text: str) -> int:
+    from vlascope_gym.collect import parse_tasks
+
+    if not str(text).strip().isdigit():
+        raise argparse.ArgumentTypeError(f"--task must be one task id, e.g. 3; got {text!r}")
+    return parse_tasks(text)[0]  # the range check, with the valid range in its message
+
+
+def _init_state(text: str) -> int:
+    from vlascope_gym.collect import bounded_int
+    from vlascope_gym.envs.tasks import NUM_INIT_STATES
+
+    return bounded_int(0, NUM_INIT_STATES - 1, "--init-state")(text)
+
+
+def _png_path(text: str) -> str:
+    if not str(text).lower().endswith(".png"):
+        raise argparse.ArgumentTypeError(f"--out must name a .png file; got {text!r}")
+    return str(text)
 
 
 def frames(task: int, size: int, seed: int, init_state: int, progress: bool = True):
@@ -88,18 +113,6 @@ def draw(cells, path: str, task: int) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlascope_gym.envs.tasks import NUM_INIT_STATES, get_task
-
-    try:
-        get_task(args.task)
-    except ValueError as err:
-        raise SystemExit(f"--task: {err}") from None
-    if not 0 <= args.init_state < NUM_INIT_STATES:
-        raise SystemExit(f"--init-state must be in 0..{NUM_INIT_STATES - 1}, got {args.init_state}")
-    if not 32 <= args.size <= 1024:
-        raise SystemExit(f"--size must be in 32..1024 pixels, got {args.size}")
-    if not args.out.lower().endswith(".png"):
-        raise SystemExit(f"--out must name a .png file, got {args.out!r}")
     cells = frames(args.task, args.size, args.seed, args.init_state)
     draw(cells, args.out, args.task)
     print(f"wrote {args.out}: 7 shift types x 5 levels on task {args.task}")

@@ -62,6 +62,11 @@ N_FEATURES = sum(n for _, n in REPRESENTATION_LAYOUT)
 
 _TABLE = np.asarray(TABLE_OFFSET, dtype=float)
 _PROPRIOCEPTION = ("relative", "absolute")
+
+VERSION = 2
+"""The scripted agent's behaviour version, recorded in its :attr:`ScriptedAgent.identity`:
+raised when a change makes the same episode give other commands or embeddings (2: the hand
+tracked from the home pose and encoders independent of the policy seed)."""
 _GATE = 0.03  # a detection farther than this from the belief is another object
 _WINDOW = 6  # the belief is the mean of this many recent detections
 
@@ -128,13 +133,17 @@ class ScriptedAgent:
     ``initial`` (first ``act`` after ``reset`` only) is ``[image embedding, text
     embedding]`` (``2 * d_embed``) from the fixed encoders of :mod:`.encoders`.
 
-    Determinism: the encoders and the projection come from ``seed``; a guess (an
-    instruction it cannot ground) draws from a generator seeded with ``seed``, the
-    instruction and the first frame, so the same episode gives the same steps whatever ran
-    before it.
+    Determinism: the encoders and the projection are the agent's fixed "weights", drawn
+    from ``encoder_seed``; the policy's ``seed`` only seeds its guesses (an instruction it
+    cannot ground draws from a generator seeded with ``seed``, the instruction and the first
+    frame, so the same episode gives the same steps whatever ran before it). So agents with
+    different policy seeds embed the world identically, and one bundle serves them all;
+    :attr:`identity` is what a bundle records of the agent it was trained on.
 
     Args:
-        seed: seed of the encoders, the projection and the guesses.
+        seed: seed of the guesses.
+        encoder_seed: seed of the encoders and the projection (the agent's weights); a
+            bundle trained on one encoder seed refuses agents with another.
         d_h: size of ``representation`` (at least :data:`N_FEATURES`).
         d_embed: size of each half of ``initial``.
         gain: proportional gain of the motion (command units per metre of error).
@@ -155,13 +164,15 @@ class ScriptedAgent:
     def __init__(
         self,
         seed: int = 0,
+        encoder_seed: int = 0,
         d_h: int = 256,
         d_embed: int = 256,
         gain: float = 40.0,
         proprioception: str = "relative",
     ):
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative int; got {seed!r}")
+        for name, value in (("seed", seed), ("encoder_seed", encoder_seed)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"{name} must be a non-negative int; got {value!r}")
         if isinstance(d_h, bool) or not isinstance(d_h, (int, np.integer)) or d_h < N_FEATURES:
             raise ValueError(
                 f"d_h must be an int >= {N_FEATURES} (the representation's documented "
@@ -173,20 +184,44 @@ class ScriptedAgent:
                 f"home pose, or the reported pose); got {proprioception!r}"
             )
         self.seed = int(seed)
+        self.encoder_seed = int(encoder_seed)
+        self.gain = float(gain)
         self.proprioception = proprioception
         self.odometry = HandOdometry() if proprioception == "relative" else None
         self.d_h = int(d_h)
-        self.image_encoder = ImageEncoder(d_embed, seed=self.seed)
-        self.text_encoder = TextEncoder(d_embed, seed=self.seed)
+        self.image_encoder = ImageEncoder(d_embed, seed=self.encoder_seed)
+        self.text_encoder = TextEncoder(d_embed, seed=self.encoder_seed)
         self.d_embed = self.image_encoder.dim
         self.motion = PickAndPlace(gain=gain)
-        rng = np.random.default_rng([self.seed, 0x5C41])
+        rng = np.random.default_rng([self.encoder_seed, 0x5C41])
         self._mix = rng.standard_normal((N_FEATURES, self.d_h - N_FEATURES)) / np.sqrt(
             N_FEATURES / 4
         )
         self._perception: dict[int, Perception] = {}
         self.last_step: AgentStep | None = None
         self.reset()
+
+    @property
+    def z0_dim(self) -> int:
+        """Length of ``initial``: the image and the text embedding."""
+        return 2 * self.d_embed
+
+    @property
+    def identity(self) -> dict:
+        """What a bundle records of this agent (see :func:`~vlascope_gym.agents.base.
+        agent_identity`): everything that changes its embeddings or its behaviour but the
+        policy seed."""
+        return {
+            "name": "scripted",
+            "version": VERSION,
+            "config": {
+                "encoder_seed": self.encoder_seed,
+                "d_h": self.d_h,
+                "d_embed": self.d_embed,
+                "gain": self.gain,
+                "proprioception": self.proprioception,
+            },
+        }
 
     def reset(self) -> None:
         """Forget the episode; call it after each ``env.reset``."""

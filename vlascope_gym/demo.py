@@ -263,54 +263,75 @@ def _label(r: dict) -> str:
 
 
 def plot_risk_curves(records: list[dict], path: Path, alarm: dict | None) -> None:
-    """Risk against step for the admitted episodes; outcomes and alarms marked."""
+    """Risk against step for the admitted episodes; outcomes and alarms marked.
+
+    The left panel is the probability scale, with the alarm threshold; when every curve
+    keeps within a narrow band (a quiet run's risks may all lie within a few percent) a
+    right panel shows the same curves on a scale fitted to them, so they can be told apart.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(9, 5.2), layout="constrained")
-    colors = plt.get_cmap("tab10")
     scored = [r for r in records if not all(math.isnan(p) for p in r["risks"])]
-    for i, r in enumerate(scored):
-        risks = np.array(r["risks"], dtype=float)
-        steps = np.arange(1, len(risks) + 1)
-        color = colors(i % 10)
-        outcome = "success" if r["success"] else "failure"
-        ax.plot(steps, risks, color=color, lw=1.6, label=f"{_label(r)}: {outcome}")
-        end = float(risks[-1])
-        if r["success"]:
-            ax.plot(r["T"], end, "o", ms=9, mfc="none", mec="tab:green", mew=2.2)
-        else:
-            ax.plot(r["T"], end, "X", ms=10, color="tab:red")
-        if r["alarm_step"] is not None:
-            k = r["alarm_step"]
-            ax.plot(k, risks[k - 1], "v", ms=9, color=color, mec="black")
+    values = np.array([p for r in scored for p in r["risks"] if not math.isnan(p)])
+    low, high = (float(values.min()), float(values.max())) if len(values) else (0.0, 1.0)
+    zoom = len(values) > 0 and high - low < 0.3
+    fig, axes = plt.subplots(
+        1, 2 if zoom else 1, figsize=(13 if zoom else 9, 5.2), layout="constrained", squeeze=False
+    )
+    axes = list(axes[0])
+    colors = plt.get_cmap("tab10")
+    for ax in axes:
+        for i, r in enumerate(scored):
+            risks = np.array(r["risks"], dtype=float)
+            steps = np.arange(1, len(risks) + 1)
+            color = colors(i % 10)
+            outcome = "success" if r["success"] else "failure"
+            ax.plot(steps, risks, color=color, lw=1.6, label=f"{_label(r)}: {outcome}")
+            end = float(risks[-1])
+            if r["success"]:
+                ax.plot(r["T"], end, "o", ms=9, mfc="none", mec="tab:green", mew=2.2)
+            else:
+                ax.plot(r["T"], end, "X", ms=10, color="tab:red")
+            if r["alarm_step"] is not None:
+                k = r["alarm_step"]
+                ax.plot(k, risks[k - 1], "v", ms=9, color=color, mec="black")
+        ax.set_xlabel("policy actions k")
+        ax.set_xlim(0, max(r["T"] for r in records) + 5)
+        ax.grid(alpha=0.3)
+    main = axes[0]
     if alarm is not None:
         first, last = alarm["steps"]
-        ax.hlines(alarm["threshold"], first, last, colors="gray", linestyles="--", lw=1.2)
-        high = alarm["threshold"] > 0.9  # no room above it, under the title: write below
-        ax.text(
+        main.hlines(alarm["threshold"], first, last, colors="gray", linestyles="--", lw=1.2)
+        near_top = alarm["threshold"] > 0.9  # no room above it, under the title: write below
+        main.text(
             first,
-            alarm["threshold"] + (-0.012 if high else 0.012),
+            alarm["threshold"] + (-0.012 if near_top else 0.012),
             f"conformal alarm threshold {alarm['threshold']:.3f} (alpha {alarm['alpha']}, "
             f"steps {first}-{last})",
-            va="top" if high else "bottom",
+            va="top" if near_top else "bottom",
             fontsize=8,
             color="gray",
         )
-    ax.set_xlabel("policy actions k")
-    ax.set_ylabel("failure risk")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlim(0, max(r["T"] for r in records) + 5)
-    ax.grid(alpha=0.3)
-    # Outcome and alarm keys, drawn once.
-    ax.plot([], [], "o", mfc="none", mec="tab:green", mew=2.2, label="end: success")
-    ax.plot([], [], "X", color="tab:red", label="end: failure")
+    main.set_ylabel("failure risk")
+    main.set_ylim(-0.02, 1.02)
+    if zoom:
+        pad = max(0.1 * (high - low), 0.002)
+        axes[1].set_ylim(low - pad, high + pad)
+        axes[1].set_title(f"the same curves, risk {low:.3f}-{high:.3f}", fontsize=9)
+    # Outcome and alarm keys, drawn once and only for what occurs.
+    if any(r["success"] for r in scored):
+        main.plot([], [], "o", mfc="none", mec="tab:green", mew=2.2, label="end: success")
+    if any(not r["success"] for r in scored):
+        main.plot([], [], "X", color="tab:red", label="end: failure")
     if any(r["alarm_step"] for r in scored):
-        ax.plot([], [], "v", color="white", mec="black", label="alarm raised")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        main.plot([], [], "v", color="white", mec="black", label="alarm raised")
+    handles, labels = main.get_legend_handles_labels()
+    if handles:
+        axes[-1].legend(handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     gated = [r for r in records if r not in scored]
     title = "VLA-Scope failure risk of the scripted agent, built-in LIBERO-Spatial scene"
     if gated:
@@ -320,7 +341,7 @@ def plot_risk_curves(records: list[dict], path: Path, alarm: dict | None) -> Non
         title += (
             f"\nnot admitted by the OOD gate (no risk score, not a success prediction): {names}"
         )
-    ax.set_title(title, fontsize=9)
+    fig.suptitle(title, fontsize=9)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -345,7 +366,7 @@ def plot_first_frames(records: list[dict], path: Path) -> None:
             f"#{i} {_label(r)}\nscore {r['ood_score']:.2f} -> {gate}, {r['ood_type']}", fontsize=7
         )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight", pad_inches=0.08)  # titles not clipped
     plt.close(fig)
 
 

@@ -236,7 +236,7 @@ def test_contributions_need_two_scored_steps(model, held_out):
 def _bad_updates(model):
     d_h = model.d_h
     good_c, good_h = np.zeros(7), np.zeros(d_h)
-    # finite but so large that the representation term overflows (sum |u_j| > 1 here)
+    # finite but so large that the representation term would overflow (sum |u_j| > 1 here)
     assert np.abs(model.risk_params_.u).sum() > 1.0
     huge = np.sign(model.risk_params_.u) * 1.7e308
     return [
@@ -248,7 +248,8 @@ def _bad_updates(model):
         ((good_c, np.zeros((1, d_h))), rf"representation must have shape \({d_h},\)"),
         ((good_c, np.full(d_h, np.nan)), "representation must be finite; element 0"),
         ((good_c, np.r_[np.zeros(d_h - 1), -np.inf]), f"element {d_h - 1} is -inf"),
-        ((good_c, huge), "overflows"),
+        ((good_c, huge), "far outside the training range"),
+        (([0, 0, 1e20, 0, 0, 0, 1], good_h), "command element 2 is 1e.20, far outside"),
         ((good_c, None), "representation is required from step k_min"),
     ]
 

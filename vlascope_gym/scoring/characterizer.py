@@ -26,6 +26,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from vlascope_gym.scoring.bounds import TrainingRanges
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 Z0_PARTS: tuple[str, ...] = ("image", "text")
@@ -163,8 +164,12 @@ class Characterization:
         }
 
 
-def check_z0(z0, dim: int) -> np.ndarray:
-    """``z0`` as a float64 ``(dim,)`` array, or a ValueError naming the expected shape."""
+def check_z0(z0, dim: int, ranges: TrainingRanges | None = None) -> np.ndarray:
+    """``z0`` as a float64 ``(dim,)`` array, or a ValueError naming the expected shape.
+
+    With ``ranges``, an element far outside the training range is refused too (see
+    :mod:`vlascope_gym.scoring.bounds`).
+    """
     z = np.asarray(z0, dtype=np.float64)
     if z.shape != (dim,):
         raise ValueError(
@@ -173,4 +178,6 @@ def check_z0(z0, dim: int) -> np.ndarray:
     if not np.isfinite(z).all():
         bad = int(np.flatnonzero(~np.isfinite(z))[0])
         raise ValueError(f"z0 must be finite; element {bad} is {z[bad]}")
+    if ranges is not None:
+        ranges.check_z0(z)
     return z

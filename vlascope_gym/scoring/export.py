@@ -192,6 +192,7 @@ def build_manifest(model, metadata: dict | None = None, alarm: dict | None = Non
         "training_summary": model.training_summary_,
         "metadata": dict(metadata or {}),
         **({"alarm": dict(alarm)} if alarm is not None else {}),
+        "training_ranges": model.training_ranges_.to_dict(),
     }
 
 

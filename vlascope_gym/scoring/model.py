@@ -476,6 +476,7 @@ class VLAScope(BaseEstimator):
 
     @property
     def d_model(self) -> int:
+        self.training_ranges_ = prep.training_ranges(idx)
         """Half the ``z0`` length (the policy's hidden size)."""
         self._check_fitted()
         return self.d_model_
@@ -511,7 +512,7 @@ class VLAScope(BaseEstimator):
     def characterize(self, z0) -> Characterization:
         """Module 1 on one rollout's initial representation."""
         self._check_fitted()
-        Z = check_z0(z0, self.z0_dim_)[None]
+        Z = check_z0(z0, self.z0_dim_, self.training_ranges_)[None]
         return Characterization.from_outputs(
             self.predict_ood(Z)[0], self.predict_type_proba(Z)[0], float(self.ood_threshold)
         )
@@ -519,7 +520,7 @@ class VLAScope(BaseEstimator):
     def session(self, ood_type: str | None) -> RiskSession:
         """A fresh streaming risk session for a rollout of predicted type ``ood_type``."""
         self._check_fitted()
-        return RiskSession(self.risk_params_, ood_type)
+        return RiskSession(self.risk_params_, ood_type, self.training_ranges_)
 
     def predict_risk_features(self, X: np.ndarray) -> np.ndarray:
         """Failure probabilities of model-space rows, through the fitted ``S_x`` + classifier."""
@@ -536,6 +537,7 @@ class VLAScope(BaseEstimator):
             ood_type = self.characterize(rollout.z0).type
         params = self.risk_params_
         type_index = SHIFT_TYPES.index(ood_type)
+        self.training_ranges_.check_z0(Z)
         out = np.full(rollout.T, np.nan)
         if rollout.T >= self.k_min:
             H = rollout.representations if params.layout.use_representation else None

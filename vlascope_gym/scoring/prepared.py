@@ -18,6 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from vlascope_gym.scoring.aggregation import Aggregation
+from vlascope_gym.scoring.bounds import MAX_RANGE, TrainingRanges
 from vlascope_gym.scoring.features import action_feature_prefixes
 from vlascope_gym.scoring.risk import HEAD_DIM, N_TYPES, pca_prefixes
 from vlascope_gym.scoring.rollout import Rollout
@@ -60,6 +61,26 @@ class PreparedRollouts:
         return len(self.ids)
 
     @property
+    # Per rollout: command min / max (n, 7), and the min / max of the representations the
+    # risk model reads (steps k_min .. T - 1 of OOD rollouts; NaN for the others).
+    command_range: np.ndarray | None = None
+    representation_range: np.ndarray | None = None
+
+    def training_ranges(self, indices) -> TrainingRanges:
+        """The input ranges a model fitted on rollouts ``indices`` was trained on."""
+        idx = np.asarray(indices, dtype=np.int64)
+        rep = self.representation_range[idx]
+        rep = rep[np.isfinite(rep[:, 0])]
+        # No representation read (a model without it): only the overflow bound applies.
+        rep_lo, rep_hi = (rep[:, 0].min(), rep[:, 1].max()) if len(rep) else (-MAX_RANGE, MAX_RANGE)
+        return TrainingRanges(
+            tuple(self.command_range[idx, 0].min(axis=0).tolist()),
+            tuple(self.command_range[idx, 1].max(axis=0).tolist()),
+            float(rep_lo),
+            float(rep_hi),
+            float(self.z0[idx].min()),
+            float(self.z0[idx].max()),
+        )
     def is_ood(self) -> np.ndarray:
         return self.categories != IN_DISTRIBUTION
 
@@ -126,6 +147,8 @@ class PreparedRollouts:
                 d_h = r.representations.shape[1]
             _check_rollout(r, z0.shape[1], d_h)
             z0[i] = r.z0
+        command_range = np.empty((len(seq), 2, 7))
+        representation_range = np.full((len(seq), 2), np.nan)
             ids.append(r.rollout_id)
             tasks.append(r.task_id)
             cats.append(r.category)
@@ -150,12 +173,14 @@ class PreparedRollouts:
         if len(set(ids)) != len(ids):
             dup = next(x for x in ids if ids.count(x) > 1)
             raise ValueError(f"rollout_id must be unique; {dup!r} appears more than once")
+            command_range[i] = r.commands.min(axis=0), r.commands.max(axis=0)
         return cls(
             rollouts=seq,
             ids=ids,
             tasks=np.array(tasks, dtype=np.int64),
             categories=np.array(cats, dtype=object),
             levels=levels,
+                representation_range[i] = H.min(), H.max()
             success=np.array(success, dtype=bool),
             lengths=np.array(lengths, dtype=np.int64),
             z0=z0,
@@ -178,6 +203,8 @@ def _check_rollout(r: Rollout, z0_dim: int, d_h: int) -> None:
             f"rollout {r.rollout_id}: representations must be (T, {d_h}) like the first "
             f"rollout, got {r.representations.shape}"
         )
+            command_range=command_range,
+            representation_range=representation_range,
     if not np.isfinite(r.z0).all():
         raise ValueError(f"rollout {r.rollout_id}: z0 must be finite")
     if not np.isfinite(r.commands).all():

@@ -11,19 +11,20 @@ error is a :class:`BundleError` naming the file.
 
 from __future__ import annotations
 
-import json
+import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import onnx
 import onnxruntime as ort
+from onnx.external_data_helper import uses_external_data
 from scipy.special import expit
 
+from vlascope_gym.scoring.bounds import TrainingRanges
 from vlascope_gym.scoring.characterizer import Characterization, check_z0
 from vlascope_gym.scoring.export import (
     BUNDLE_FILES,
-    FORMAT,
-    FORMAT_VERSION,
     GRAPHS,
     MANIFEST,
     OOD_BINARY,
@@ -32,6 +33,7 @@ from vlascope_gym.scoring.export import (
     RISK_STREAM,
     sha256_of,
 )
+from vlascope_gym.scoring.manifest import BundleError, read_manifest
 from vlascope_gym.scoring.risk import N_TYPES, RiskParameters
 from vlascope_gym.scoring.session import RiskSession
 from vlascope_gym.taxonomy import SHIFT_TYPES
@@ -41,15 +43,14 @@ BUILTIN_PATH = Path(__file__).with_name("builtin")
 _PROBE_TOLERANCE = 1e-9
 
 
-class BundleError(ValueError):
-    """A bundle that is incomplete, modified or inconsistent; the message names the file."""
-
-
 def load(path: str | Path) -> Scorer:
     """Load and verify a bundle written by :meth:`VLAScope.export`.
 
     Args:
         path: the bundle directory, or ``"builtin"`` for the bundle shipped in the package.
+            The name ``"builtin"`` always means the package's bundle, even where the
+            working directory holds a ``builtin`` folder (a warning says so then): pass
+            ``"./builtin"`` or a ``Path`` for that folder.
 
     Example:
         >>> import tempfile
@@ -65,7 +66,14 @@ def load(path: str | Path) -> Scorer:
         >>> abs(risk - model.predict_risk(r, ood.type)[-1]) < 1e-9
         True
     """
-    if str(path) == BUILTIN:
+    if isinstance(path, str) and path == BUILTIN:
+        if Path(BUILTIN).is_dir():
+            warnings.warn(
+                f"scoring.load('builtin') loads the bundle shipped in the package "
+                f"({BUILTIN_PATH}), not the folder {Path(BUILTIN).resolve()}; pass "
+                "'./builtin' to load that one",
+                stacklevel=2,
+            )
         if not (BUILTIN_PATH / MANIFEST).is_file():
             raise FileNotFoundError(
                 f"the built-in bundle is not installed: {BUILTIN_PATH / MANIFEST} does not "
@@ -75,41 +83,9 @@ def load(path: str | Path) -> Scorer:
     return Scorer(path)
 
 
-def _read_manifest(path: Path) -> dict:
-    if not path.is_dir():
-        raise FileNotFoundError(f"no bundle at {path}: not a directory")
-    file = path / MANIFEST
-    if not file.is_file():
-        raise FileNotFoundError(
-            f"{file} not found: {path} is not a vlascope bundle (write one with VLAScope.export)"
-        )
-    try:
-        manifest = json.loads(file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise BundleError(f"{MANIFEST}: not valid JSON ({err})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise BundleError(f"{MANIFEST}: 'format' must be {FORMAT!r}")
-    if manifest.get("format_version") != FORMAT_VERSION:
-        raise BundleError(
-            f"{MANIFEST}: format_version {manifest.get('format_version')!r} is not supported "
-            f"(this vlascope_gym reads version {FORMAT_VERSION})"
-        )
-    for key in ("k_min", "dimensions", "shift_types", "risk", "files", "ood_threshold"):
-        if key not in manifest:
-            raise BundleError(f"{MANIFEST}: missing field {key!r}")
-    if list(manifest["shift_types"]) != list(SHIFT_TYPES):
-        raise BundleError(
-            f"{MANIFEST}: shift_types {manifest['shift_types']} differ from this package's "
-            f"{list(SHIFT_TYPES)}"
-        )
-    return manifest
-
-
 def _verify_files(path: Path, manifest: dict) -> None:
-    files = manifest["files"]
+    files = manifest["files"]  # each entry's form was checked by read_manifest
     for name in BUNDLE_FILES:
-        if name not in files:
-            raise BundleError(f"{MANIFEST}: no entry for {name} under 'files'")
         file = path / name
         if not file.is_file():
             raise BundleError(f"{name}: listed in the manifest but missing from {path}")
@@ -120,11 +96,35 @@ def _verify_files(path: Path, manifest: dict) -> None:
             )
 
 
+def _tensors(graph: onnx.GraphProto):
+    """Every tensor of a graph: initializers and node attributes, subgraphs included."""
+    yield from graph.initializer
+    for sparse in graph.sparse_initializer:
+        yield sparse.values
+    for node in graph.node:
+        for attr in node.attribute:
+            if attr.HasField("t"):
+                yield attr.t
+            yield from attr.tensors
+            for sub in ([attr.g] if attr.HasField("g") else []) + list(attr.graphs):
+                yield from _tensors(sub)
+
+
 def _load_graph(path: Path, name: str, width: int, out_shape: tuple) -> ort.InferenceSession:
     try:
-        model = onnx.load_model(path / name)
-        onnx.checker.check_model(model, full_check=True)
+        # External data would be read from files the manifest does not hash: refused below.
+        model = onnx.load_model(path / name, load_external_data=False)
     except Exception as err:  # onnx raises several unrelated types for a broken file
+        raise BundleError(f"{name}: not a valid ONNX model ({err})") from None
+    external = [t.name for t in _tensors(model.graph) if uses_external_data(t)]
+    if external:
+        raise BundleError(
+            f"{name}: tensor {external[0]!r} keeps its data in an external file; a bundle "
+            "graph must hold all its weights (VLAScope.export never writes external data)"
+        )
+    try:
+        onnx.checker.check_model(model, full_check=True)
+    except Exception as err:
         raise BundleError(f"{name}: not a valid ONNX model ({err})") from None
     in_name, out_name = GRAPHS[name]
     inputs, outputs = model.graph.input, model.graph.output
@@ -144,12 +144,61 @@ def _load_graph(path: Path, name: str, width: int, out_shape: tuple) -> ort.Infe
     )
 
 
+def _stream_shapes(manifest: dict) -> dict[str, tuple[int, ...]]:
+    """The shape of each ``risk_stream.npz`` member, from the (validated) manifest."""
+    risk = manifest["risk"]
+    n, d_h = manifest["dimensions"]["risk_model_features"], risk["d_h"]
+    shapes = {"x_mean": (n,), "x_scale": (n,), "coef": (n,), "intercept": (1,)}
+    if risk["use_representation"]:
+        shapes.update(
+            rep_mean=(d_h,),
+            rep_scale=(d_h,),
+            pca_mean=(d_h,),
+            pca_components=(risk["n_components"], d_h),
+        )
+    return shapes
+
+
+_NPY_HEADERS = {
+    (1, 0): np.lib.format.read_array_header_1_0,
+    (2, 0): np.lib.format.read_array_header_2_0,
+}
+
+
+def _check_stream_members(file: Path, shapes: dict[str, tuple[int, ...]]) -> None:
+    """Read only the ``.npy`` headers: a member's size is known before it is decompressed."""
+    with zipfile.ZipFile(file) as z:
+        names = sorted(z.namelist())
+        expected = sorted(f"{k}.npy" for k in shapes)
+        if names != expected:
+            raise BundleError(f"{RISK_STREAM}: holds {names}, expected {expected}")
+        for name, shape in shapes.items():
+            with z.open(f"{name}.npy") as f:
+                version = np.lib.format.read_magic(f)
+                read_header = _NPY_HEADERS.get(version)
+                if read_header is None:
+                    raise BundleError(f"{RISK_STREAM}: {name} has .npy version {version}")
+                got, _, dtype = read_header(f)
+            if got != shape or dtype != np.dtype("<f8"):
+                raise BundleError(
+                    f"{RISK_STREAM}: {name} is {dtype} {got}, expected float64 {shape}"
+                )
+
+
 def _load_stream(path: Path, manifest: dict) -> RiskParameters:
+    file = path / RISK_STREAM
     try:
-        with np.load(path / RISK_STREAM, allow_pickle=False) as arrays:
-            params = RiskParameters.from_arrays(manifest["risk"], dict(arrays))
-    except (KeyError, ValueError, OSError) as err:
+        _check_stream_members(file, _stream_shapes(manifest))
+        with np.load(file, allow_pickle=False) as arrays:
+            loaded = dict(arrays)
+            params = RiskParameters.from_arrays(manifest["risk"], loaded)
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
+        if isinstance(err, BundleError):
+            raise
         raise BundleError(f"{RISK_STREAM}: unreadable or incomplete ({err})") from None
+    for name, a in loaded.items():
+        if not np.isfinite(a).all():
+            raise BundleError(f"{RISK_STREAM}: {name} must be finite")
     lay = params.layout
     n = len(lay.names)
     if any(len(a) != n for a in (params.x_mean, params.x_scale, params.coef)):
@@ -173,18 +222,16 @@ class Scorer:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.manifest = _read_manifest(self.path)
+        self.manifest = read_manifest(self.path)
         _verify_files(self.path, self.manifest)
-        dims = self.manifest["dimensions"]
-        try:
-            self.z0_dim = int(dims["z0"])
-            self.d_model = int(dims["d_model"])
-            self.d_h = int(dims["d_h"])
-            risk_width = int(dims["risk_input"])
-        except (KeyError, TypeError, ValueError) as err:
-            raise BundleError(f"{MANIFEST}: bad 'dimensions' ({err})") from None
-        self.k_min = int(self.manifest["k_min"])
+        dims = self.manifest["dimensions"]  # types and ranges checked by read_manifest
+        self.z0_dim = dims["z0"]
+        self.d_model = dims["d_model"]
+        self.d_h = dims["d_h"]
+        risk_width = dims["risk_input"]
+        self.k_min = self.manifest["k_min"]
         self.ood_threshold = float(self.manifest["ood_threshold"])
+        self.training_ranges = TrainingRanges.from_dict(self.manifest["training_ranges"])
         self._binary = _load_graph(self.path, OOD_BINARY, self.z0_dim, ())
         self._types = _load_graph(self.path, OOD_TYPE, self.z0_dim, (len(SHIFT_TYPES),))
         self._risk = _load_graph(self.path, RISK, risk_width, ())
@@ -223,6 +270,7 @@ class Scorer:
             raise ValueError(f"z0 batch must have shape (n, {self.z0_dim}), got {Z.shape}")
         if not np.isfinite(Z).all():
             raise ValueError("z0 batch must be finite")
+        self.training_ranges.check_z0(Z)
         return Z
 
     def predict_ood(self, Z0) -> np.ndarray:
@@ -235,14 +283,14 @@ class Scorer:
 
     def characterize(self, z0) -> Characterization:
         """Module 1 on one rollout's ``z0``: ``.score``, ``.type``, ``.type_probs``, ``.gate``."""
-        Z = check_z0(z0, self.z0_dim)[None]
+        Z = check_z0(z0, self.z0_dim, self.training_ranges)[None]
         return Characterization.from_outputs(
             self.predict_ood(Z)[0], self.predict_type_proba(Z)[0], self.ood_threshold
         )
 
     def session(self, ood_type: str | None) -> RiskSession:
         """A fresh streaming session for one rollout of predicted type ``ood_type``."""
-        return RiskSession(self.risk_params, ood_type)
+        return RiskSession(self.risk_params, ood_type, self.training_ranges)
 
     def risk_from_features(self, raw) -> np.ndarray:
         """Failure risks of raw input rows ``[one-hot (7), actions (14), aggregate (d_h)]``,

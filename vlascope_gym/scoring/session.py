@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vlascope_gym.scoring.bounds import TrainingRanges
 from vlascope_gym.scoring.features import (
     ACTION_FEATURE_NAMES,
     ActionFeatureStream,
@@ -93,7 +94,9 @@ class RiskSession:
     Call :meth:`update` once per executed policy action, in order, with the decoded command
     and the representation of the forward pass that produced it. Steps count from 1; the
     return value is NaN while ``step < k_min`` and the failure probability afterwards.
-    A rejected update (wrong shape, NaN or inf) raises a ValueError and changes nothing.
+    A rejected update (wrong shape, NaN or inf, or an element far outside the model's
+    training range: see :mod:`vlascope_gym.scoring.bounds`) raises a ValueError and changes
+    nothing, so the next valid update continues as if the rejected one had not been made.
 
     Per step: the action sums (7 + 7 floats), one ``d_h`` dot product ``u . h`` whose
     aggregate is the whole representation term of the logit, and one ``d_h`` addition to
@@ -112,7 +115,9 @@ class RiskSession:
         (True, True)
     """
 
-    def __init__(self, params: RiskParameters, ood_type: str | None) -> None:
+    def __init__(
+        self, params: RiskParameters, ood_type: str | None, ranges: TrainingRanges | None = None
+    ) -> None:
         if ood_type is None:
             if params.layout.use_type:
                 raise ValueError(
@@ -122,6 +127,8 @@ class RiskSession:
         else:
             type_index = SHIFT_TYPES.index(check_shift_type(ood_type))
         self.params = params
+        # Without training ranges, only the bound below which no sum can overflow applies.
+        self.ranges = ranges if ranges is not None else TrainingRanges.unbounded()
         self.type = ood_type
         self.k_min = params.k_min
         self.d_h = params.d_h
@@ -142,8 +149,8 @@ class RiskSession:
     def check_representation(self, representation) -> tuple[np.ndarray, float]:
         """``(h, u . h)`` for a valid ``(d_h,)`` representation, else a ValueError.
 
-        Finiteness is read from ``u . h``: a NaN or inf element makes the dot product
-        non-finite (``inf * 0`` is NaN), so the common case costs no extra pass.
+        The elements are checked against the training range before the dot product, so
+        an absurd one is named instead of overflowing it.
         """
         h = np.asarray(representation, dtype=np.float64)
         if h.shape != (self.d_h,):
@@ -151,6 +158,7 @@ class RiskSession:
                 f"representation must have shape ({self.d_h},) (the final-layer hidden state "
                 f"at the last prompt token), got {h.shape}"
             )
+        self.ranges.check_representation(h)
         d = float(self._u @ h)
         if not math.isfinite(d):
             bad = np.flatnonzero(~np.isfinite(h))
@@ -158,6 +166,25 @@ class RiskSession:
                 raise ValueError(f"representation must be finite; element {bad[0]} is {h[bad[0]]}")
             raise ValueError("representation is too large: its weighted sum overflows")
         return h, d
+
+    def check(self, command, representation=None) -> tuple[list[float], np.ndarray | None, float]:
+        """Validate the next step's inputs without changing the session.
+
+        Returns ``(command, h, u . h)`` as :meth:`update` uses them (``h`` None and the
+        dot product NaN without a representation); a ValueError names what is wrong.
+        """
+        c = ActionFeatureStream.check_command(command)
+        self.ranges.check_command(c)
+        k = self.step + 1
+        if representation is not None:
+            h, d = self.check_representation(representation)
+            return c, h, d
+        if self._needs_rep and k >= self.k_min:
+            raise ValueError(
+                f"representation is required from step k_min = {self.k_min}: pass the "
+                f"({self.d_h},) hidden state of step {k}"
+            )
+        return c, None, math.nan
 
     def update(self, command, representation=None) -> float:
         """Add step ``k = step + 1``; return its failure risk (NaN while ``k < k_min``).
@@ -167,16 +194,8 @@ class RiskSession:
             representation: ``(d_h,)`` hidden state; may be None before step ``k_min`` and
                 for models that do not use the representation.
         """
-        c = ActionFeatureStream.check_command(command)
+        c, h, d = self.check(command, representation)
         k = self.step + 1
-        h = None
-        if representation is not None:
-            h, d = self.check_representation(representation)
-        elif self._needs_rep and k >= self.k_min:
-            raise ValueError(
-                f"representation is required from step k_min = {self.k_min}: pass the "
-                f"({self.d_h},) hidden state of step {k}"
-            )
         actions = self._actions
         if k > self.k_min:
             self._previous = (self.step, self.logit, actions.state())

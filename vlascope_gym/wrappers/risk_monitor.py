@@ -50,29 +50,9 @@ def conformal_alarm(manifest: dict, where: str = "the bundle") -> ConformalAlarm
             "(manifest.json has no 'alarm' entry): fit one with `vlascope train DATA --out "
             "MODELS`, or pass alarm=<a risk threshold in [0, 1]>, or alarm=None"
         )
-    problems = []
-    if not isinstance(alarm, dict):
-        problems.append(f"it is a {type(alarm).__name__}, not an object")
-    else:
-        if alarm.get("method") != "conformal":
-            problems.append(f"method is {alarm.get('method')!r}, expected 'conformal'")
-        t = alarm.get("threshold")
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.0 <= t <= 1.0:
-            problems.append(f"threshold is {t!r}, expected a number in [0, 1]")
-        a = alarm.get("alpha")
-        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 < a < 1.0:
-            problems.append(f"alpha is {a!r}, expected a number in (0, 1)")
-        n = alarm.get("n")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            problems.append(f"n is {n!r}, expected an int >= 1")
-        s = alarm.get("steps")
-        if (
-            not isinstance(s, (list, tuple))
-            or len(s) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) for v in s)
-            or not 1 <= s[0] <= s[1]
-        ):
-            problems.append(f"steps is {s!r}, expected [first, last] with 1 <= first <= last")
+    from vlascope_gym.scoring.manifest import alarm_problems  # scoring loads onnx: on use
+
+    problems = alarm_problems(alarm)
     if problems:
         raise ValueError(f"{where}: manifest.json 'alarm' is invalid: " + "; ".join(problems))
     return ConformalAlarm(alarm)
@@ -437,6 +417,12 @@ class RiskMonitorWrapper(gym.Wrapper):
         return self._k
 
     @property
+        if self.session is not None:
+            # The session's own checks (training ranges, overflow), before the env moves.
+            try:
+                self.session.check(command, representation)
+            except ValueError as err:
+                raise ValueError(f"RiskMonitorWrapper, step {k}: {err}") from None
     def alarmed(self) -> bool:
         return self._alarmed
 

@@ -190,9 +190,9 @@ def build_manifest(model, metadata: dict | None = None, alarm: dict | None = Non
         "graphs": {f: {"input": i, "output": o} for f, (i, o) in GRAPHS.items()},
         "params": {k: _json_value(v) for k, v in model.get_params().items()},
         "training_summary": model.training_summary_,
+        "training_ranges": model.training_ranges_.to_dict(),
         "metadata": dict(metadata or {}),
         **({"alarm": dict(alarm)} if alarm is not None else {}),
-        "training_ranges": model.training_ranges_.to_dict(),
     }
 
 

@@ -438,6 +438,7 @@ class VLAScope(BaseEstimator):
         self.d_model_ = prep.z0_dim // 2
         self.z0_dim_ = prep.z0_dim
         self.d_h_ = prep.d_h
+        self.training_ranges_ = prep.training_ranges(idx)
         self.training_summary_ = self._summary(prep, idx, ood, n_prefixes, caught, start)
 
     def _summary(self, prep, idx, ood, n_prefixes, caught, start) -> dict:
@@ -476,7 +477,6 @@ class VLAScope(BaseEstimator):
 
     @property
     def d_model(self) -> int:
-        self.training_ranges_ = prep.training_ranges(idx)
         """Half the ``z0`` length (the policy's hidden size)."""
         self._check_fitted()
         return self.d_model_
@@ -499,6 +499,7 @@ class VLAScope(BaseEstimator):
             raise ValueError(f"z0 batch must have shape (n, {self.z0_dim_}), got {Z.shape}")
         if not np.isfinite(Z).all():
             raise ValueError("z0 batch must be finite")
+        self.training_ranges_.check_z0(Z)
         return Z
 
     def predict_ood(self, Z0) -> np.ndarray:
@@ -537,7 +538,6 @@ class VLAScope(BaseEstimator):
             ood_type = self.characterize(rollout.z0).type
         params = self.risk_params_
         type_index = SHIFT_TYPES.index(ood_type)
-        self.training_ranges_.check_z0(Z)
         out = np.full(rollout.T, np.nan)
         if rollout.T >= self.k_min:
             H = rollout.representations if params.layout.use_representation else None

@@ -56,11 +56,6 @@ class PreparedRollouts:
     d_h: int
     k_min: int
     n_pca_prefixes: int
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    @property
     # Per rollout: command min / max (n, 7), and the min / max of the representations the
     # risk model reads (steps k_min .. T - 1 of OOD rollouts; NaN for the others).
     command_range: np.ndarray | None = None
@@ -81,6 +76,11 @@ class PreparedRollouts:
             float(self.z0[idx].min()),
             float(self.z0[idx].max()),
         )
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
     def is_ood(self) -> np.ndarray:
         return self.categories != IN_DISTRIBUTION
 
@@ -133,6 +133,8 @@ class PreparedRollouts:
         actions = []
         subsets: dict[Aggregation, list] = {a: [] for a in aggregations}
         d_h = None
+        command_range = np.empty((len(seq), 2, 7))
+        representation_range = np.full((len(seq), 2), np.nan)
         for i in tqdm(range(len(seq)), desc="reading rollouts", disable=not progress):
             r = seq[i]
             if not isinstance(r, Rollout):
@@ -147,8 +149,6 @@ class PreparedRollouts:
                 d_h = r.representations.shape[1]
             _check_rollout(r, z0.shape[1], d_h)
             z0[i] = r.z0
-        command_range = np.empty((len(seq), 2, 7))
-        representation_range = np.full((len(seq), 2), np.nan)
             ids.append(r.rollout_id)
             tasks.append(r.task_id)
             cats.append(r.category)
@@ -156,12 +156,14 @@ class PreparedRollouts:
             success.append(r.success)
             lengths.append(r.T)
             acts = action_feature_prefixes(r.commands)
+            command_range[i] = r.commands.min(axis=0), r.commands.max(axis=0)
             actions.append(acts)
             if aggregations and r.is_ood and r.T > k_min:
                 if not np.isfinite(r.representations).all():
                     raise ValueError(f"rollout {r.rollout_id}: representations must be finite")
                 steps = pca_prefixes(r.T, k_min, n_pca_prefixes)
                 H = np.asarray(r.representations[k_min - 1 : steps.max()], dtype=np.float64)
+                representation_range[i] = H.min(), H.max()
                 for aggregation, subset in subsets.items():
                     rows = np.zeros((len(steps), HEAD_DIM + d_h))
                     rows[:, N_TYPES:HEAD_DIM] = acts[steps - 1]
@@ -173,14 +175,12 @@ class PreparedRollouts:
         if len(set(ids)) != len(ids):
             dup = next(x for x in ids if ids.count(x) > 1)
             raise ValueError(f"rollout_id must be unique; {dup!r} appears more than once")
-            command_range[i] = r.commands.min(axis=0), r.commands.max(axis=0)
         return cls(
             rollouts=seq,
             ids=ids,
             tasks=np.array(tasks, dtype=np.int64),
             categories=np.array(cats, dtype=object),
             levels=levels,
-                representation_range[i] = H.min(), H.max()
             success=np.array(success, dtype=bool),
             lengths=np.array(lengths, dtype=np.int64),
             z0=z0,
@@ -189,6 +189,8 @@ class PreparedRollouts:
             d_h=int(d_h),
             k_min=int(k_min),
             n_pca_prefixes=int(n_pca_prefixes),
+            command_range=command_range,
+            representation_range=representation_range,
         )
 
 
@@ -203,8 +205,6 @@ def _check_rollout(r: Rollout, z0_dim: int, d_h: int) -> None:
             f"rollout {r.rollout_id}: representations must be (T, {d_h}) like the first "
             f"rollout, got {r.representations.shape}"
         )
-            command_range=command_range,
-            representation_range=representation_range,
     if not np.isfinite(r.z0).all():
         raise ValueError(f"rollout {r.rollout_id}: z0 must be finite")
     if not np.isfinite(r.commands).all():

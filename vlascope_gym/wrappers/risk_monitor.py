@@ -409,6 +409,12 @@ class RiskMonitorWrapper(gym.Wrapper):
                     f"RiskMonitorWrapper, step {k}: {name} must be finite; element {bad} is "
                     f"{x[bad]}"
                 )
+        if self.session is not None:
+            # The session's own checks (training ranges, overflow), before the env moves.
+            try:
+                self.session.check(command, representation)
+            except ValueError as err:
+                raise ValueError(f"RiskMonitorWrapper, step {k}: {err}") from None
         return command, representation
 
     @property
@@ -417,12 +423,6 @@ class RiskMonitorWrapper(gym.Wrapper):
         return self._k
 
     @property
-        if self.session is not None:
-            # The session's own checks (training ranges, overflow), before the env moves.
-            try:
-                self.session.check(command, representation)
-            except ValueError as err:
-                raise ValueError(f"RiskMonitorWrapper, step {k}: {err}") from None
     def alarmed(self) -> bool:
         return self._alarmed
 

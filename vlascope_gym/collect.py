@@ -153,6 +153,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--camera-size", type=positive_int, default=256, help="render side (px)")
     parser.add_argument(
+        "--visual-quality",
+        choices=("fast", "full"),
+        default="fast",
+        help="fast: low-poly visual meshes (same physics); full: robosuite's meshes",
+    )
+    parser.add_argument(
         "--max-steps", type=positive_int, default=220, help="action budget (LIBERO's is 220)"
     )
     parser.add_argument("--seed", type=count, default=0, help="protocol (and scripted agent) seed")
@@ -200,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
             trust_remote_code=args.trust_remote_code,
             camera_size=args.camera_size,
             max_steps=args.max_steps,
+            visual_quality=args.visual_quality,
             workers=args.workers,
             shard=args.shard,
             limit=args.limit,

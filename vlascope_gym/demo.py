@@ -218,6 +218,9 @@ def run_episodes(
             runner.close()
     else:
         # Specs of one task stay together in submission order, so workers reuse scenes.
+        from vlascope_gym.envs.rendering import set_gl_threads
+
+        set_gl_threads(workers)  # the workers inherit it: llvmpipe threads share the cores
         context = multiprocessing.get_context("spawn")  # robosuite's GL state is not fork-safe
         with ProcessPoolExecutor(
             min(workers, len(specs)), mp_context=context, initializer=_init_worker, initargs=config

@@ -89,6 +89,7 @@ class CollectConfig:
         agent_seed: the scripted agent's seed.
         camera_size: side of the rendered agentview image.
         max_steps: the action budget (LIBERO-Spatial's is 220).
+        visual_quality: the env's ``"fast"`` (low-poly visual meshes) or ``"full"``.
         record_frames: also store the JPEG frames of each rollout.
         protocol: the sampler's parameters (stored in ``dataset.json``).
     """
@@ -101,6 +102,7 @@ class CollectConfig:
     agent_seed: int = 0
     camera_size: int = 256
     max_steps: int = 220
+    visual_quality: str = "fast"
     record_frames: bool = False
     protocol: dict | None = None
 
@@ -132,7 +134,11 @@ class CollectConfig:
         """The env part of ``dataset.json`` (the task is in each rollout)."""
         return {
             "id": ENV_ID,
-            "kwargs": {"camera_size": self.camera_size, "max_steps": self.max_steps},
+            "kwargs": {
+                "camera_size": self.camera_size,
+                "max_steps": self.max_steps,
+                "visual_quality": self.visual_quality,
+            },
         }
 
     def shift_description(self) -> dict[str, Any]:
@@ -194,6 +200,7 @@ class _Worker:
                 task_id=task_id,
                 camera_size=self.config.camera_size,
                 max_steps=self.config.max_steps,
+                visual_quality=self.config.visual_quality,
             )
         return self.envs[task_id]
 
@@ -280,6 +287,7 @@ def collect(
     trust_remote_code: bool = False,
     camera_size: int = 256,
     max_steps: int = 220,
+    visual_quality: str = "fast",
     workers: int = 1,
     shard: tuple[int, int] = (1, 1),
     limit: int | None = None,
@@ -292,6 +300,7 @@ def collect(
         protocol: a :class:`~vlascope_gym.perturb.ShiftSampler`.
         out: the store directory (created if needed).
         agent: ``"scripted"``, ``"oracle"`` or ``"openvla"`` (with ``checkpoint``).
+        visual_quality: ``"fast"`` (low-poly visual meshes, same physics) or ``"full"``.
         workers: processes; 1 runs in this process.
         shard: ``(I, N)``: this run's share of the protocol (see :func:`shard_specs`).
         limit: record at most this many new rollouts, then stop (resume later).
@@ -312,6 +321,7 @@ def collect(
     from vlascope_gym.data.atomic import remove_partial_files
     from vlascope_gym.data.dataset import list_rollout_ids
     from vlascope_gym.data.writer import RolloutWriter
+    from vlascope_gym.envs.meshes import check_visual_quality
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
@@ -327,6 +337,7 @@ def collect(
         agent_seed=protocol.seed,
         camera_size=camera_size,
         max_steps=max_steps,
+        visual_quality=check_visual_quality(visual_quality),
         record_frames=record_frames,
         protocol=protocol.get_params(),
     )
@@ -380,6 +391,9 @@ def _run_pool(config: CollectConfig, pending: list, workers: int, record) -> Non
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
+    from vlascope_gym.envs.rendering import set_gl_threads
+
+    set_gl_threads(workers)  # the workers inherit it: llvmpipe threads share the cores
     # spawn, not fork: MuJoCo's GL contexts and torch's threads do not survive a fork.
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(

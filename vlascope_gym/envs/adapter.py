@@ -211,19 +211,30 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
     # ------------------------------------------------------------ factories
     @classmethod
     def from_suite(
-        cls, env_name: str, *, instruction: str, robots: str = "Panda", **kwargs
+        cls,
+        env_name: str,
+        *,
+        instruction: str,
+        robots: str = "Panda",
+        visual_quality: str = "fast",
+        **kwargs,
     ) -> RobosuiteGymEnv:
         """Adapt one of robosuite's own tasks (``"Lift"``, ``"Stack"``, ...).
 
         The robosuite env gets LIBERO's controller (OSC_POSE, kp 150, 20 Hz), no robosuite
-        observables or rendering of its own, and ``hard_reset=False``. ``kwargs`` go to this
-        class (``camera_size``, ``wrist_image``, ``settle_steps``, ``max_steps``,
-        ``render_mode``, ``task_id``).
+        observables or rendering of its own, and ``hard_reset=False``. ``visual_quality`` is as
+        for the built-in scene: ``"fast"`` (default) draws low-poly copies of the heavy visual
+        meshes (:mod:`vlascope_gym.envs.meshes`; same physics), ``"full"`` robosuite's own.
+        ``kwargs`` go to this class (``camera_size``, ``wrist_image``, ``settle_steps``,
+        ``max_steps``, ``render_mode``, ``task_id``).
         """
         import robosuite
 
+        from vlascope_gym.envs.meshes import check_visual_quality
+        from vlascope_gym.envs.rendering import scene_xml
         from vlascope_gym.envs.scene import controller_config
 
+        check_visual_quality(visual_quality)
         check_render_args(
             kwargs.get("camera_size", 256),
             kwargs.get("wrist_image", False),
@@ -241,7 +252,7 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
             robots=robots,
             controller_configs=controller_config(),
             has_renderer=False,
-            has_offscreen_renderer=kwargs.get("camera_size", 256) is not None,
+            has_offscreen_renderer=False,
             use_camera_obs=False,
             use_object_obs=False,
             ignore_done=True,
@@ -250,6 +261,13 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
             control_freq=20,
             renderer="mujoco",
         )
+        # robosuite compiles the model and creates its render context while it builds the env;
+        # the render settings and the low-poly meshes must be in the model before that
+        # context exists, so the env is rebuilt once from its own document, processed.
+        size = kwargs.get("camera_size") or 256
+        suite_env.set_xml_processor(lambda xml: scene_xml(xml, visual_quality, size))
+        suite_env.has_offscreen_renderer = kwargs.get("camera_size", 256) is not None
+        suite_env.reset_from_xml_string(suite_env.model.get_xml())
         for observable in suite_env._observables.values():
             observable.set_enabled(False)
             observable.set_active(False)
@@ -376,10 +394,8 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
         if self.sim._render_context_offscreen is None:
             from robosuite.utils.binding_utils import MjRenderContextOffscreen
 
-            # Without a GPU, EGL renders in software, where resolving robosuite's 4x
-            # multisampled buffer costs as much as drawing the scene (measured: 262 -> 140 ms
-            # per 256 px frame); the agents see the scene alike either way.
-            self.sim.model._model.vis.quality.offsamples = 0
+            # The model's render settings (buffer size, no multisampling, shadow map) were
+            # set before it was compiled (vlascope_gym.envs.rendering).
             context = MjRenderContextOffscreen(
                 self.sim, device_id=self.suite_env.render_gpu_device_id
             )

@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from vlascope_gym.envs.adapter import RobosuiteGymEnv, check_render_args
+from vlascope_gym.envs.meshes import check_visual_quality
 from vlascope_gym.envs.objects import WoodenCabinet
 from vlascope_gym.envs.scene import DISTRACTORS, LiberoSpatialScene, yaw_quat
 from vlascope_gym.envs.tasks import (
@@ -62,6 +63,9 @@ class LiberoSpatialEnv(RobosuiteGymEnv):
             ``lemon``, ``bottle``) to build into the model. They wait parked on the floor under
             the table, out of every camera's view and the robot's reach, until a layout shift
             puts them on the table (:meth:`place_on_table`); pass ``()`` for a lighter model.
+        visual_quality: ``"fast"`` (default) draws low-poly copies of the robot's, gripper's
+            and mount's visual meshes (:mod:`vlascope_gym.envs.meshes`), with the same physics
+            bit for bit and nearly the same picture; ``"full"`` draws robosuite's originals.
 
     Reset options: ``{"init_state_id": i}`` with i in 0..49 picks one of the task's fixed initial
     states (a seeded sample of the placements within their regions, identical on every
@@ -96,6 +100,7 @@ class LiberoSpatialEnv(RobosuiteGymEnv):
         max_steps: int = 220,
         render_mode: str | None = None,
         distractors: Sequence[str] = tuple(DISTRACTORS),
+        visual_quality: str = "fast",
     ):
         task = get_task(task_id)
         check_render_args(camera_size, wrist_image, render_mode, settle_steps, max_steps)
@@ -109,7 +114,11 @@ class LiberoSpatialEnv(RobosuiteGymEnv):
             raise ValueError(f"unknown distractor(s) {unknown}; choose from {list(DISTRACTORS)}")
         self.task: TaskSpec = task
         scene = LiberoSpatialScene(
-            task, distractors=tuple(distractors), has_offscreen_renderer=camera_size is not None
+            task,
+            distractors=tuple(distractors),
+            has_offscreen_renderer=camera_size is not None,
+            visual_quality=check_visual_quality(visual_quality),
+            render_size=camera_size or 256,
         )
         super().__init__(
             scene,

@@ -37,6 +37,7 @@ from robosuite.utils.mjcf_utils import (
     xml_path_completion,
 )
 
+from vlascope_gym.envs.meshes import check_visual_quality
 from vlascope_gym.envs.objects import (
     BlackBowl,
     CookieBox,
@@ -45,6 +46,7 @@ from vlascope_gym.envs.objects import (
     Ramekin,
     WoodenCabinet,
 )
+from vlascope_gym.envs.rendering import scene_xml
 from vlascope_gym.envs.tasks import FIXTURES, TABLE_OFFSET, TABLE_REGIONS, TaskSpec
 
 __all__ = [
@@ -129,7 +131,11 @@ class LiberoSpatialScene(ManipulationEnv):
         distractors: names from :data:`DISTRACTORS` to build into the model, parked under the
             table (no collisions, weight compensated) at every reset until
             :meth:`set_object_pose` brings one into the scene.
-        camera_size: the offscreen render size, or ``None`` for no offscreen renderer.
+        has_offscreen_renderer: whether robosuite sets up offscreen rendering.
+        visual_quality: ``"fast"`` draws low-poly copies of the heavy visual meshes
+            (:mod:`vlascope_gym.envs.meshes`; same physics), ``"full"`` robosuite's own.
+        render_size: the side of the frames the offscreen buffer is sized for
+            (:mod:`vlascope_gym.envs.rendering`; a larger frame still renders).
     """
 
     def __init__(
@@ -138,7 +144,11 @@ class LiberoSpatialScene(ManipulationEnv):
         distractors: Sequence[str] = tuple(DISTRACTORS),
         has_offscreen_renderer: bool = True,
         render_gpu_device_id: int = -1,
+        visual_quality: str = "fast",
+        render_size: int = 256,
     ):
+        self.visual_quality = check_visual_quality(visual_quality)
+        self.render_size = int(render_size)
         self.task = task
         self.distractor_names = tuple(distractors)
         self._distractor_collision = None
@@ -266,7 +276,9 @@ class LiberoSpatialScene(ManipulationEnv):
         )
 
     def _initialize_sim(self, xml_string=None):
-        super()._initialize_sim(xml_string)
+        # Before robosuite's first reset creates the render context, which reads these.
+        xml = xml_string or self.model.get_xml()
+        super()._initialize_sim(scene_xml(xml, self.visual_quality, self.render_size))
         # Several contact points per convex pair: a cylinder (bowl base, ramekin, plate) on a
         # box otherwise rests on one point and sinks or rocks.
         self.sim.model.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_MULTICCD

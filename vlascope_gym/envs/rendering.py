@@ -1,0 +1,100 @@
+"""Offscreen rendering sized for the frame, and the GL backend's thread count.
+
+MuJoCo reads its offscreen buffer size, multisampling and shadow map size from the compiled
+model (``model.vis``) when a render context is created, and robosuite creates that context
+while it builds the env; settings changed later only take effect in a new context. So
+:func:`render_settings_xml` writes them into the MJCF document, before the model is compiled:
+an offscreen buffer of the frame's size (MuJoCo's default is 640 x 480; robosuite enlarges it
+if a bigger frame is ever asked for), no multisampling, and a shadow map a few times the
+frame's side instead of 4096 x 4096.
+
+The GL backend is MuJoCo's ``MUJOCO_GL`` (``egl`` unless the caller set it, see
+``vlascope_gym/__init__.py``); without a GPU, EGL is Mesa's llvmpipe, which rasterises on
+``LP_NUM_THREADS`` threads (default: every core). :func:`set_gl_threads` gives each of
+several worker processes its share of the cores, unless the user chose a number.
+
+Example:
+    >>> from vlascope_gym.envs.rendering import shadow_size
+    >>> shadow_size(256), shadow_size(64), shadow_size(2048)
+    (1024, 256, 4096)
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+
+__all__ = [
+    "OFFSCREEN_SAMPLES",
+    "render_settings_xml",
+    "scene_xml",
+    "set_gl_threads",
+    "shadow_size",
+]
+
+OFFSCREEN_SAMPLES = 0
+"""Multisamples of the offscreen buffer. In software, resolving robosuite's default 4x
+multisampled buffer costs about as much as drawing the low-poly scene."""
+
+
+def shadow_size(frame_size: int) -> int:
+    """The shadow map's side for a square frame: the power of two >= 4 x the frame's side,
+    at least 256, at most MuJoCo's 4096 default."""
+    side = 256
+    while side < 4 * int(frame_size) and side < 4096:
+        side *= 2
+    return side
+
+
+def render_settings_xml(xml: str, frame_size: int, visual_quality: str = "full") -> str:
+    """The MJCF document with offscreen rendering sized for ``frame_size`` px frames; with
+    ``visual_quality="fast"`` boxes are also drawn as 2 triangles a face instead of 32
+    (``numquads``: the subdivision only refines per-vertex lighting, invisible on flat faces
+    lit by directional lights, and the scene's 118 boxes cost a third of a frame)."""
+    root = ET.fromstring(xml)
+    visual = root.find("visual")
+    if visual is None:
+        visual = ET.SubElement(root, "visual")
+    quality = visual.find("quality")
+    if quality is None:
+        quality = ET.SubElement(visual, "quality")
+    glob = visual.find("global")
+    if glob is None:
+        glob = ET.SubElement(visual, "global")
+    quality.set("offsamples", str(OFFSCREEN_SAMPLES))
+    quality.set("shadowsize", str(shadow_size(frame_size)))
+    if visual_quality == "fast":
+        quality.set("numquads", "1")
+    glob.set("offwidth", str(int(frame_size)))
+    glob.set("offheight", str(int(frame_size)))
+    return ET.tostring(root, encoding="unicode")
+
+
+def scene_xml(xml: str, visual_quality: str, frame_size: int) -> str:
+    """The MJCF document as the env compiles it: rendering sized for ``frame_size`` px frames,
+    and with ``visual_quality="fast"`` the low-poly visual meshes of
+    :func:`vlascope_gym.envs.meshes.fast_visual_xml`."""
+    from vlascope_gym.envs.meshes import check_visual_quality, fast_visual_xml
+
+    check_visual_quality(visual_quality)
+    xml = render_settings_xml(xml, frame_size, visual_quality)
+    return fast_visual_xml(xml) if visual_quality == "fast" else xml
+
+
+def set_gl_threads(workers: int) -> int | None:
+    """Give llvmpipe ``cores // workers`` threads (at least 1) in this process and the ones it
+    starts, unless ``LP_NUM_THREADS`` is set already; returns the number set, or None.
+
+    Call it before the process creates its first GL context (llvmpipe reads the variable
+    once): with ``--workers 2`` on two cores, two workers of two threads each would
+    oversubscribe the machine.
+    """
+    if "LP_NUM_THREADS" in os.environ:
+        return None
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    threads = max(1, cores // max(1, int(workers)))
+    os.environ["LP_NUM_THREADS"] = str(threads)
+    return threads

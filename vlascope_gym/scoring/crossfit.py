@@ -20,8 +20,9 @@ the variants share:
 The independent fits (inner type classifiers, Module 1 per fold, risk classifiers) run
 in ``n_jobs`` forked worker processes, which read the prepared collection from the
 parent's memory and send back only fitted estimators; BLAS runs single-threaded inside
-them. The PCA fits stay in the parent (each needs about 1 GB at the paper's scale, and
-BLAS already spreads them over the cores), as does the projection pass.
+them. The PCA fits stay in the parent (each copies its fold's PCA rows once, about 330 MB
+at the paper's scale, and BLAS already spreads them over the cores), as does the
+projection pass.
 
 Each fold model is the model ``clone(variant).fit_prepared(prep, train)`` produces: the
 same estimators fitted on the same rows in the same order (tested against a direct fit).
@@ -236,10 +237,13 @@ def cross_fit(
         raise ValueError(
             f"leave-one-task-out needs rollouts of at least two tasks, got {tasks.tolist()}"
         )
-    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs)
-    jobs = _fit_representations(prep, folds, variants, progress)
+    # S_h and the PCA first (they do not depend on Module 1), so that the prepared PCA rows
+    # are released before the characterizer's workers copy z0 to float64.
+    representations = _fit_representations(prep, base, tasks, variants, progress)
     if release_subsets:
         prep.subsets.clear()
+    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs)
+    jobs = _jobs(prep, folds, variants, representations)
 
     done: dict[int, FoldFit] = {}
     rep_jobs = [j for j in jobs if j.uses_representation]
@@ -285,8 +289,9 @@ def _characterizer_job(task):
     with convergence_log("VLAScope.fit (characterizer)") as caught:
         ood, types = module1._fit_characterizer(prep, train, cache)
     # What predict_ood / predict_type_proba compute, before the risk model exists.
-    scores = module1.ood_classifier_.predict_proba(prep.z0[test])[:, 1]
-    probs = type_probabilities(module1.type_classifier_, prep.z0[test])
+    Z = prep.z0_rows(test)
+    scores = module1.ood_classifier_.predict_proba(Z)[:, 1]
+    probs = type_probabilities(module1.type_classifier_, Z)
     seconds = time.perf_counter() - start
     return _Fold(int(task), train, test, module1, ood, types, scores, probs, caught, seconds)
 
@@ -315,23 +320,35 @@ def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool, n_jobs: int
     return folds
 
 
-def _fit_representations(prep, folds, variants, progress: bool) -> list[_Job]:
-    """Per (fold, variant): the model with the fold's Module 1 and its fitted ``S_h``/PCA."""
-    jobs = []
-    bar = tqdm(total=len(folds) * len(variants), desc="representation fits", disable=not progress)
-    for fold in folds:
+def _fit_representations(prep, base: VLAScope, tasks, variants, progress: bool) -> dict:
+    """Per (task, variant name): the unfitted model, its fitted ``S_h``/PCA stage and
+    feature definition, and the seconds taken."""
+    out = {}
+    bar = tqdm(total=len(tasks) * len(variants), desc="representation fits", disable=not progress)
+    for task in tasks.tolist():
+        ood, true_types = base._ood_training_set(prep, np.flatnonzero(prep.tasks != task))
         for name, template in variants.items():
             start = time.perf_counter()
             model = clone(template)
-            for attr in _MODULE1_ATTRIBUTES:
-                setattr(model, attr, getattr(fold.module1, attr))
-            job = _Job(name, fold, model)
-            job.elig, job.elig_types = model._risk_training_set(prep, fold.ood, fold.types)
-            job.ct, job.features = model._fit_representation(prep, job.elig, job.elig_types)
-            job.seconds = time.perf_counter() - start
-            jobs.append(job)
+            elig, _ = model._risk_training_set(prep, ood, true_types)
+            ct, features = model._fit_representation(prep, elig)
+            out[task, name] = (model, ct, features, time.perf_counter() - start)
             bar.update()
     bar.close()
+    return out
+
+
+def _jobs(prep, folds, variants, representations: dict) -> list[_Job]:
+    """Per (fold, variant): the model with the fold's Module 1 and its ``S_h``/PCA."""
+    jobs = []
+    for fold in folds:
+        for name in variants:
+            model, ct, features, seconds = representations[fold.task, name]
+            for attr in _MODULE1_ATTRIBUTES:
+                setattr(model, attr, getattr(fold.module1, attr))
+            job = _Job(name, fold, model, ct, features, seconds=seconds)
+            job.elig, job.elig_types = model._risk_training_set(prep, fold.ood, fold.types)
+            jobs.append(job)
     return jobs
 
 

@@ -30,6 +30,7 @@ from vlascope_gym.scoring.characterizer import (
 from vlascope_gym.scoring.features import ACTION_FEATURE_GROUPS, action_feature_prefixes
 from vlascope_gym.scoring.prepared import PreparedRollouts
 from vlascope_gym.scoring.risk import (
+    HEAD_DIM,
     RISK_FEATURE_GROUPS,
     RepresentationProjection,
     RiskFeatures,
@@ -240,7 +241,8 @@ class VLAScope(BaseEstimator):
         start = time.perf_counter()
         prep = self.prepare(rollouts)
         read = time.perf_counter() - start
-        self.fit_prepared(prep, np.arange(len(prep)))
+        # The collection was read for this fit alone: its PCA rows go as they are used.
+        self._fit(prep, np.arange(len(prep)), consume=True)
         # fit_seconds covers the whole fit here, the first pass over the rollouts included
         self.training_summary_["read_seconds"] = round(read, 3)
         self.training_summary_["fit_seconds"] = round(time.perf_counter() - start, 3)
@@ -248,13 +250,36 @@ class VLAScope(BaseEstimator):
 
     def fit_prepared(self, prep: PreparedRollouts, indices) -> VLAScope:
         """Fit on the rollouts ``indices`` of a :meth:`prepare`-d collection."""
+        return self._fit(prep, indices, consume=False)
+
+    def _fit(self, prep: PreparedRollouts, indices, consume: bool) -> VLAScope:
+        """The stages of a fit, in the order that keeps the fewest large arrays alive.
+
+        ``S_h`` and the PCA do not depend on Module 1 (the type columns of their input are
+        passthrough), so they are fitted first: their rows (and with ``consume``, the
+        prepared copy of them) are gone before the characterizer's float64 copies of
+        ``z0`` exist. The checks keep their order: training set of Module 1, then of the
+        risk predictor.
+        """
         self._check_params()
         start = time.perf_counter()
         idx = np.asarray(indices, dtype=np.int64)
+        stages = {}
         with convergence_log() as caught:
+            ood, true_types = self._ood_training_set(prep, idx)
+            elig, _ = self._risk_training_set(prep, ood, true_types)
+            t = time.perf_counter()
+            ct, features = self._fit_representation(prep, elig, consume)
+            stages["representation_transform"] = time.perf_counter() - t
+            t = time.perf_counter()
             ood, train_types = self._fit_characterizer(prep, idx)
-            n_prefixes = self._fit_risk(prep, ood, train_types)
+            stages["characterizer"] = time.perf_counter() - t
+            t = time.perf_counter()
+            elig, elig_types = self._risk_training_set(prep, ood, train_types)
+            n_prefixes = self._fit_risk_classifier(prep, ct, features, elig, elig_types)
+            stages["risk_classifier"] = time.perf_counter() - t
         self._finish_fit(prep, idx, ood, n_prefixes, caught, start)
+        self.training_summary_["stage_seconds"] = {k: round(v, 3) for k, v in stages.items()}
         return self
 
     # The stages of fit_prepared, also run one by one by cross-validation, which shares
@@ -269,6 +294,27 @@ class VLAScope(BaseEstimator):
         training set, so that folds whose inner splits coincide fit each one once.
         """
         d_model = prep.z0_dim // 2
+        ood, true_types = self._ood_training_set(prep, idx)
+        self.ood_classifier_ = make_binary_classifier(
+            d_model,
+            parts=self.ood_inputs,
+            text_weight=self.text_weight,
+            C=self.ood_C,
+            tol=self.tol,
+            max_iter=self.ood_max_iter,
+            random_state=self.random_state,
+        ).fit(prep.z0_rows(idx), prep.is_ood[idx].astype(np.int64))
+        clf = self._type_classifier(d_model)
+        self.type_classifier_ = clf.fit(prep.z0_rows(ood), true_types)
+        train_types = self._training_types(prep, ood, true_types, inner_cache)
+        self.training_types_ = {
+            prep.ids[i]: SHIFT_TYPES[t] for i, t in zip(ood, train_types, strict=True)
+        }
+        return ood, train_types
+
+    @staticmethod
+    def _ood_training_set(prep: PreparedRollouts, idx: np.ndarray):
+        """The OOD rollouts among ``idx`` and their recorded types, checked for Module 1."""
         is_ood = prep.is_ood[idx]
         if is_ood.all() or not is_ood.any():
             kind = "OOD" if is_ood.all() else "in-distribution"
@@ -283,21 +329,7 @@ class VLAScope(BaseEstimator):
                 "the type classifier needs OOD rollouts of at least two shift types; "
                 f"got only {SHIFT_TYPES[true_types[0]]!r}"
             )
-        self.ood_classifier_ = make_binary_classifier(
-            d_model,
-            parts=self.ood_inputs,
-            text_weight=self.text_weight,
-            C=self.ood_C,
-            tol=self.tol,
-            max_iter=self.ood_max_iter,
-            random_state=self.random_state,
-        ).fit(prep.z0[idx], is_ood.astype(np.int64))
-        self.type_classifier_ = self._type_classifier(d_model).fit(prep.z0[ood], true_types)
-        train_types = self._training_types(prep, ood, true_types, inner_cache)
-        self.training_types_ = {
-            prep.ids[i]: SHIFT_TYPES[t] for i, t in zip(ood, train_types, strict=True)
-        }
-        return ood, train_types
+        return ood, true_types
 
     def _training_types(
         self,
@@ -331,14 +363,14 @@ class VLAScope(BaseEstimator):
                 clf = self._fit_inner_type_classifier(prep, rows)
                 if cache is not None:
                     cache[rows.tobytes()] = clf
-            predicted[held] = type_probabilities(clf, prep.z0[ood[held]]).argmax(axis=1)
+            predicted[held] = type_probabilities(clf, prep.z0_rows(ood[held])).argmax(axis=1)
         return predicted
 
     def _fit_inner_type_classifier(self, prep: PreparedRollouts, rows: np.ndarray) -> Pipeline:
         """The type classifier of an inner split, on the OOD rollouts ``rows`` (ascending
         indices; ``rows.tobytes()`` is its key in an inner cache)."""
         labels = type_indices(prep.categories[rows])
-        return self._type_classifier(prep.z0_dim // 2).fit(prep.z0[rows], labels)
+        return self._type_classifier(prep.z0_dim // 2).fit(prep.z0_rows(rows), labels)
 
     def _risk_layout(self, d_h: int) -> RiskLayout:
         return RiskLayout.from_params(self.features, self.action_groups, d_h, self.n_components)
@@ -364,32 +396,41 @@ class VLAScope(BaseEstimator):
         projected: dict[int, np.ndarray] | None = None,
     ) -> int:
         elig, elig_types = self._risk_training_set(prep, ood, types)
-        ct, features = self._fit_representation(prep, elig, elig_types)
+        ct, features = self._fit_representation(prep, elig)
         return self._fit_risk_classifier(prep, ct, features, elig, elig_types, projected)
 
-    def _fit_representation(self, prep, elig, elig_types) -> tuple[ColumnTransformer, RiskFeatures]:
+    def _fit_representation(
+        self, prep, elig, consume: bool = False
+    ) -> tuple[ColumnTransformer, RiskFeatures]:
         """``S_h`` and the PCA on the prepared prefixes: the pipeline's fitted first stage
-        and the feature definition it implies."""
+        and the feature definition it implies.
+
+        The rows of ``elig`` are copied once into one float64 matrix, which ``S_h`` and the
+        PCA then standardise and centre in place (``copy=False`` while fitting, reset to
+        the default ``True`` after, so the fitted pipeline never writes into its input);
+        ``consume`` drops ``prep``'s rows as they are copied (see :class:`PcaRows`).
+        """
         layout = self._risk_layout(prep.d_h)
-        ct = layout.column_transformer(self.random_state)
         projection = None
         if layout.use_representation:
-            subset = prep.subset(self._aggregation)
-            blocks = [subset[i] for i in elig]
-            X_sub = np.concatenate(blocks)
-            if self.n_components > min(X_sub.shape[0], prep.d_h):
+            rows = prep.subset(self._aggregation)
+            n_rows = int(rows.counts[elig].sum())
+            if self.n_components > min(n_rows, prep.d_h):
                 raise ValueError(
                     f"n_components = {self.n_components} exceeds what the representation fit "
-                    f"allows: {X_sub.shape[0]} prefixes of dimension {prep.d_h}"
+                    f"allows: {n_rows} prefixes of dimension {prep.d_h}"
                 )
-            rows_type = np.repeat(elig_types, [len(b) for b in blocks])
-            X_sub[np.arange(len(X_sub)), rows_type] = 1.0
+            X_sub = rows.matrix(elig, HEAD_DIM, consume=consume)
+            ct = layout.column_transformer(self.random_state, copy=False)
             ct.fit(X_sub)
             del X_sub
-            projection = RepresentationProjection.from_pipeline(
-                ct.named_transformers_["representation"]
-            )
+            copies = {"representation__scale__copy": True, "representation__pca__copy": True}
+            ct.set_params(**copies)
+            rep = ct.named_transformers_["representation"]
+            rep.set_params(scale__copy=True, pca__copy=True)
+            projection = RepresentationProjection.from_pipeline(rep)
         else:
+            ct = layout.column_transformer(self.random_state)
             ct.fit(np.zeros((1, layout.input_dim)))
         return ct, RiskFeatures(self.k_min, layout, self._aggregation, projection)
 
@@ -405,9 +446,14 @@ class VLAScope(BaseEstimator):
         """``S_x`` and the classifier on every prefix; ``projected`` maps a rollout index to
         its :meth:`RiskFeatures.project_steps` when they were computed in bulk."""
         use_rep = features.layout.use_representation
-        X, y, w = [], [], []
-        pairs = zip(elig, elig_types, strict=True)
-        for i, t in tqdm(
+        # Every prefix k_min .. T - 1 of every rollout, written into one preallocated matrix
+        counts = prep.lengths[elig] - self.k_min
+        ends = np.cumsum(counts)
+        X = np.empty((int(ends[-1]), len(features.layout.names)))
+        y = np.repeat(prep.failed[elig].astype(np.int64), counts)
+        w = np.repeat(1.0 / counts, counts)
+        pairs = zip(elig, elig_types, ends - counts, ends, strict=True)
+        for i, t, lo, hi in tqdm(
             pairs, total=len(elig), desc="risk features", disable=not self.verbose, leave=False
         ):
             P = None
@@ -416,23 +462,15 @@ class VLAScope(BaseEstimator):
                     P = projected[i]
                 else:
                     P = features.project_steps(prep.rollouts[i].representations, prep.lengths[i])
-            Xi = features.from_projected_steps(int(t), prep.actions[i], P)[:-1]
-            X.append(Xi)
-            y.append(np.full(len(Xi), int(prep.failed[i])))
-            w.append(np.full(len(Xi), 1.0 / len(Xi)))
+            X[lo:hi] = features.from_projected_steps(int(t), prep.actions[i], P)[:-1]
         scale, clf = fit_risk_classifier(
-            np.vstack(X),
-            np.concatenate(y),
-            np.concatenate(w),
-            C=self.C,
-            tol=self.tol,
-            max_iter=self.max_iter,
+            X, y, w, C=self.C, tol=self.tol, max_iter=self.max_iter, overwrite=True
         )
         self.risk_pipeline_ = Pipeline([("features", ct), ("scale", scale), ("classifier", clf)])
         self.risk_params_ = RiskParameters.from_pipeline(
             self.risk_pipeline_, k_min=self.k_min, aggregation=self._aggregation
         )
-        return sum(len(x) for x in X)
+        return len(X)
 
     def _finish_fit(self, prep, idx, ood, n_prefixes, caught, start) -> None:
         self.d_model_ = prep.z0_dim // 2

@@ -20,7 +20,8 @@ from tqdm.auto import tqdm
 from vlascope_gym.scoring.aggregation import Aggregation
 from vlascope_gym.scoring.bounds import MAX_RANGE, TrainingRanges
 from vlascope_gym.scoring.features import action_feature_prefixes
-from vlascope_gym.scoring.risk import HEAD_DIM, N_TYPES, pca_prefixes
+from vlascope_gym.scoring.pca_rows import PcaRows
+from vlascope_gym.scoring.risk import pca_prefixes
 from vlascope_gym.scoring.rollout import Rollout
 from vlascope_gym.taxonomy import IN_DISTRIBUTION
 
@@ -36,9 +37,13 @@ class PreparedRollouts:
 
     Attributes:
         rollouts: the collection itself, for a later pass over the representations.
-        subsets: per aggregation asked for, for each OOD rollout with ``T > k_min``, the
-            raw risk-input rows ``[0 (type), s_k, aggregate_k]`` at its
-            :func:`~vlascope_gym.scoring.risk.pca_prefixes`; None for the other rollouts.
+        z0: ``(n, z0_dim)``, in float32 when every rollout's ``z0`` is float32 or
+            narrower (a store's float16 widens to float32 exactly), float64 otherwise;
+            :meth:`z0_rows` gives the float64 rows the classifiers are fitted on.
+        subsets: per aggregation asked for, the
+            :class:`~vlascope_gym.scoring.pca_rows.PcaRows` of the aggregated
+            representation of each OOD rollout with ``T > k_min`` at its
+            :func:`~vlascope_gym.scoring.risk.pca_prefixes` (no rows for the others).
             Several aggregations are gathered in the same pass, so that model variants
             cross-validated together read the collection once.
     """
@@ -52,7 +57,7 @@ class PreparedRollouts:
     lengths: np.ndarray
     z0: np.ndarray
     actions: list[np.ndarray]
-    subsets: dict[Aggregation, list[np.ndarray | None]]
+    subsets: dict[Aggregation, PcaRows]
     d_h: int
     k_min: int
     n_pca_prefixes: int
@@ -92,8 +97,17 @@ class PreparedRollouts:
     def z0_dim(self) -> int:
         return self.z0.shape[1]
 
-    def subset(self, aggregation: Aggregation) -> list[np.ndarray | None]:
-        """The PCA-fitting rows of each rollout under ``aggregation`` (see ``subsets``)."""
+    def z0_rows(self, indices) -> np.ndarray:
+        """``z0[indices]`` in float64 (what the characterizer's pipelines are fitted on
+        and predict from), converted 1,024 rows at a time."""
+        idx = np.asarray(indices, dtype=np.int64)
+        out = np.empty((len(idx), self.z0.shape[1]))
+        for start in range(0, len(idx), 1024):
+            out[start : start + 1024] = self.z0[idx[start : start + 1024]]
+        return out
+
+    def subset(self, aggregation: Aggregation) -> PcaRows:
+        """The PCA-fitting rows under ``aggregation`` (see ``subsets``)."""
         try:
             return self.subsets[aggregation]
         except KeyError:
@@ -131,7 +145,7 @@ class PreparedRollouts:
         ids, tasks, cats, levels, success, lengths = [], [], [], [], [], []
         z0 = None
         actions = []
-        subsets: dict[Aggregation, list] = {a: [] for a in aggregations}
+        subsets: dict[Aggregation, PcaRows] = {}
         d_h = None
         command_range = np.empty((len(seq), 2, 7))
         representation_range = np.full((len(seq), 2), np.nan)
@@ -145,9 +159,14 @@ class PreparedRollouts:
                         f"rollout {r.rollout_id}: z0 must be [image mean, text mean] of equal "
                         f"halves (even length), got {r.z0.shape[0]}"
                     )
-                z0 = np.empty((len(seq), r.z0.shape[0]))
+                z0 = np.empty((len(seq), r.z0.shape[0]), dtype=np.float32)
                 d_h = r.representations.shape[1]
+                subsets = {a: PcaRows(len(seq), d_h) for a in aggregations}
             _check_rollout(r, z0.shape[1], d_h)
+            if not np.can_cast(r.z0.dtype, z0.dtype):  # once: float32 cannot hold it exactly
+                wide = np.empty(z0.shape)
+                wide[:i] = z0[:i]
+                z0 = wide
             z0[i] = r.z0
             ids.append(r.rollout_id)
             tasks.append(r.task_id)
@@ -165,13 +184,10 @@ class PreparedRollouts:
                 H = np.asarray(r.representations[k_min - 1 : steps.max()], dtype=np.float64)
                 representation_range[i] = H.min(), H.max()
                 for aggregation, subset in subsets.items():
-                    rows = np.zeros((len(steps), HEAD_DIM + d_h))
-                    rows[:, N_TYPES:HEAD_DIM] = acts[steps - 1]
-                    rows[:, HEAD_DIM:] = aggregation.prefixes(H)[steps - k_min]
-                    subset.append(rows)
-            else:
-                for subset in subsets.values():
-                    subset.append(None)
+                    subset.append(i, aggregation.prefixes(H)[steps - k_min])
+                del H
+        for subset in subsets.values():
+            subset.trim()
         if len(set(ids)) != len(ids):
             dup = next(x for x in ids if ids.count(x) > 1)
             raise ValueError(f"rollout_id must be unique; {dup!r} appears more than once")

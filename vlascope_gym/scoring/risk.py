@@ -109,8 +109,9 @@ class RiskLayout:
             "representation": f"aggregated representation, {self.d_h} values",
         }
 
-    def column_transformer(self, random_state) -> ColumnTransformer:
-        """The unfitted first stage of the pipeline."""
+    def column_transformer(self, random_state, copy: bool = True) -> ColumnTransformer:
+        """The unfitted first stage of the pipeline; ``copy=False`` lets ``S_h`` and the
+        PCA standardise and centre the matrix they are fitted on in place."""
         parts = []
         if self.use_type:
             parts.append(("type", "passthrough", list(range(N_TYPES))))
@@ -119,8 +120,11 @@ class RiskLayout:
         if self.use_representation:
             rep = Pipeline(
                 [
-                    ("scale", FastStandardScaler()),
-                    ("pca", PCA(n_components=self.n_components, random_state=random_state)),
+                    ("scale", FastStandardScaler(copy=copy)),
+                    (
+                        "pca",
+                        PCA(n_components=self.n_components, random_state=random_state, copy=copy),
+                    ),
                 ]
             )
             parts.append(("representation", rep, slice(HEAD_DIM, HEAD_DIM + self.d_h)))
@@ -156,13 +160,24 @@ def pca_prefixes(T: int, k_min: int, n: int) -> np.ndarray:
 
 
 def fit_risk_classifier(
-    X: np.ndarray, y: np.ndarray, weights: np.ndarray, *, C: float, tol: float, max_iter: int
+    X: np.ndarray,
+    y: np.ndarray,
+    weights: np.ndarray,
+    *,
+    C: float,
+    tol: float,
+    max_iter: int,
+    overwrite: bool = False,
 ) -> tuple[FastStandardScaler, LogisticRegression]:
-    """``S_x`` and the logistic regression, both fitted with the prefix weights."""
-    scale = FastStandardScaler().fit(X, sample_weight=weights)
+    """``S_x`` and the logistic regression, both fitted with the prefix weights.
+
+    ``overwrite=True`` standardises ``X`` in place (a caller's scratch matrix of every
+    training prefix: one copy fewer); the returned scaler copies either way.
+    """
+    scale = FastStandardScaler(copy=not overwrite).fit(X, sample_weight=weights)
     clf = LogisticRegression(C=C, solver="lbfgs", tol=tol, max_iter=max_iter)
     clf.fit(scale.transform(X), y, sample_weight=weights)
-    return scale, clf
+    return scale.set_params(copy=True), clf
 
 
 @dataclass(frozen=True)

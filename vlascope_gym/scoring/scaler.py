@@ -11,12 +11,19 @@ directly and leaves everything else, ``transform`` included, to StandardScaler, 
 ONNX converter of StandardScaler applies unchanged (registered in
 :mod:`vlascope_gym.scoring.export`). Inputs must be finite (the scoring core checks them
 where they enter); ``partial_fit`` is StandardScaler's own.
+
+Memory: ``fit`` holds one temporary of :data:`CHUNK_ROWS` rows, not of ``X``'s size (the
+unweighted variance adds the squared deviations row block by row block, in the same order
+as ``np.mean(..., axis=0)``, so the result is bit-identical); the weighted variance, a
+matrix-vector product, takes one temporary of ``X``'s size (``S_x``'s input is narrow).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from sklearn.preprocessing import StandardScaler
+
+CHUNK_ROWS = 1024
 
 
 class FastStandardScaler(StandardScaler):
@@ -36,7 +43,7 @@ class FastStandardScaler(StandardScaler):
             raise ValueError(f"X must be a non-empty 2-D array, got shape {X.shape}")
         if sample_weight is None:
             mean = X.mean(axis=0)
-            var = np.mean((X - mean) ** 2, axis=0)
+            var = _sum_squared_deviations(X, mean) / len(X)
             seen = len(X)
         else:
             w = np.asarray(sample_weight, dtype=np.float64)
@@ -46,7 +53,10 @@ class FastStandardScaler(StandardScaler):
                 )
             seen = float(w.sum())
             mean = (w @ X) / seen
-            var = (w @ (X - mean) ** 2) / seen
+            deviations = X - mean
+            deviations **= 2
+            var = (w @ deviations) / seen
+            del deviations
         if not (np.isfinite(mean).all() and np.isfinite(var).all()):
             raise ValueError("X must be finite (no NaN or inf)")
         self.n_features_in_ = X.shape[1]
@@ -63,3 +73,21 @@ class FastStandardScaler(StandardScaler):
         else:
             self.scale_ = None
         return self
+
+
+def _sum_squared_deviations(X: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """``((X - mean) ** 2).sum(axis=0)`` with one block of rows in memory at a time.
+
+    NumPy reduces axis 0 of a 2-D array row after row; each block is reduced with the
+    running total as its first row, which keeps that order, hence the same bits.
+    """
+    total = np.zeros(X.shape[1])
+    buf = np.empty((min(CHUNK_ROWS, len(X)) + 1, X.shape[1]))
+    for start in range(0, len(X), CHUNK_ROWS):
+        block = X[start : start + CHUNK_ROWS]
+        part = buf[: len(block) + 1]
+        part[0] = total
+        np.subtract(block, mean, out=part[1:])
+        np.square(part[1:], out=part[1:])
+        total = part.sum(axis=0)
+    return total

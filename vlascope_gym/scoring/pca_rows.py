@@ -1,0 +1,112 @@
+"""The rows ``S_h`` and the representation PCA are fitted on, stored in bounded blocks.
+
+A risk model's representation transform is fitted on the aggregated representation of
+each OOD training rollout at up to ``n_pca_prefixes`` (8) evenly spaced prefixes: about
+11,200 rows of ``d_h = 4096`` at the paper's scale, 368 MB in float64. They are formed in
+float64 from the rollout's own dtype (float16 in a store) one rollout at a time while
+the collection is read, and kept here in blocks of :data:`BLOCK_BYTES`, so that
+
+* nothing of the size of the whole set is ever allocated twice: a fit copies the rows it
+  uses into the one matrix it fits on, and with ``consume=True`` (a one-off fit, which
+  reads the collection for itself) drops each block as soon as it is copied, so the
+  rows and the matrix coexist for one block at most;
+* each block is its own allocation (larger than glibc's largest mmap threshold, 32 MiB),
+  so a dropped block goes back to the operating system instead of staying in the heap.
+
+The values are exactly those the fit has always used: float64 aggregates; the head
+columns of the matrix (one-hot type and action features) are passthrough columns of the
+fitted ``ColumnTransformer``, which learns nothing from them, so they are left zero.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+BLOCK_BYTES = 64 << 20
+"""Size of one storage block (rows of one block are contiguous float64)."""
+
+
+class PcaRows:
+    """Per-rollout blocks of ``d``-dimensional float64 rows, appended in rollout order.
+
+    Example:
+        >>> import numpy as np
+        >>> rows = PcaRows(n_rollouts=3, dim=2)
+        >>> rows.append(0, np.ones((2, 2))); rows.append(2, np.full((1, 2), 5.0))
+        >>> rows.counts.tolist(), rows.n_rows
+        ([2, 0, 1], 3)
+        >>> rows.matrix([0, 2], head=1).tolist()
+        [[0.0, 1.0, 1.0], [0.0, 1.0, 1.0], [0.0, 5.0, 5.0]]
+    """
+
+    def __init__(self, n_rollouts: int, dim: int, block_bytes: int = BLOCK_BYTES) -> None:
+        self.dim = int(dim)
+        self.block_rows = max(1, int(block_bytes) // (8 * self.dim))
+        self.starts = np.zeros(n_rollouts, dtype=np.int64)
+        self.counts = np.zeros(n_rollouts, dtype=np.int64)
+        self.n_rows = 0
+        self._blocks: list[np.ndarray | None] = []
+
+    def append(self, i: int, rows: np.ndarray) -> None:
+        """Store rollout ``i``'s ``(m, dim)`` rows (rollouts must come in ascending order)."""
+        rows = np.asarray(rows, dtype=np.float64)
+        self.starts[i], self.counts[i] = self.n_rows, len(rows)
+        done = 0
+        while done < len(rows):
+            block, offset = divmod(self.n_rows, self.block_rows)
+            if block == len(self._blocks):
+                self._blocks.append(np.empty((self.block_rows, self.dim)))
+            n = min(len(rows) - done, self.block_rows - offset)
+            self._blocks[block][offset : offset + n] = rows[done : done + n]
+            done += n
+            self.n_rows += n
+
+    def trim(self) -> None:
+        """Shrink the last block to the rows it holds (the end of the reading pass)."""
+        used = self.n_rows - (len(self._blocks) - 1) * self.block_rows
+        if self._blocks and used < self.block_rows:
+            self._blocks[-1] = self._blocks[-1][:used].copy()
+
+    def rows_of(self, i: int) -> np.ndarray:
+        """Rollout ``i``'s rows, ``(counts[i], dim)`` (a copy)."""
+        return self._take(np.arange(self.starts[i], self.starts[i] + self.counts[i]))
+
+    def _take(self, positions: np.ndarray) -> np.ndarray:
+        out = np.empty((len(positions), self.dim))
+        self._copy_into(out, positions, consume=False)
+        return out
+
+    def _copy_into(self, out: np.ndarray, positions: np.ndarray, consume: bool) -> None:
+        """``out[j] = row positions[j]`` block by block (``positions`` ascending)."""
+        block_of = positions // self.block_rows
+        bounds = np.searchsorted(block_of, np.arange(len(self._blocks) + 1))
+        for b in range(len(self._blocks)):
+            lo, hi = bounds[b], bounds[b + 1]
+            if hi > lo:
+                if self._blocks[b] is None:
+                    raise ValueError("these PCA rows were consumed by an earlier fit")
+                first = positions[lo] - b * self.block_rows
+                if positions[hi - 1] - positions[lo] == hi - lo - 1:  # a run: no temporary
+                    out[lo:hi] = self._blocks[b][first : first + hi - lo]
+                else:
+                    out[lo:hi] = self._blocks[b][positions[lo:hi] - b * self.block_rows]
+            if consume:
+                self._blocks[b] = None
+
+    def matrix(self, rollouts, head: int, consume: bool = False) -> np.ndarray:
+        """The rows of ``rollouts`` (ascending indices) as one ``(n, head + dim)`` float64
+        matrix whose first ``head`` columns are zero.
+
+        ``consume=True`` drops every block once it is copied (also blocks of rollouts not
+        asked for): the store cannot be used again, and never coexists with the matrix
+        for more than one block.
+        """
+        idx = np.asarray(rollouts, dtype=np.int64)
+        if len(idx) > 1 and (np.diff(idx) <= 0).any():
+            raise ValueError("rollouts must be ascending indices")
+        counts = self.counts[idx]
+        positions = np.repeat(self.starts[idx] - np.cumsum(counts) + counts, counts)
+        positions += np.arange(int(counts.sum()))
+        out = np.zeros((len(positions), head + self.dim))
+        self._copy_into(out[:, head:], positions, consume)
+        return out

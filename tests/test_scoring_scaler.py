@@ -15,7 +15,11 @@ def test_same_fit_as_standard_scaler(weighted):
     X[:, 3] *= 1e-9
     w = rng.uniform(0.1, 2.0, size=500) if weighted else None
     ours = FastStandardScaler().fit(X, sample_weight=w)
-    ref = StandardScaler().fit(X, sample_weight=w)
+    # scikit-learn's weighted variance of the constant column can come out a rounding error
+    # below 0; the sqrt of that is NaN (a RuntimeWarning) until its constant-feature mask
+    # sets the scale to 1. The reference's own rounding, not a property of ours.
+    with np.errstate(invalid="ignore"):
+        ref = StandardScaler().fit(X, sample_weight=w)
     for attr in ("mean_", "var_", "scale_"):
         # atol: the constant column's variance is 0 up to rounding (1e-30 vs 1e-44)
         np.testing.assert_allclose(getattr(ours, attr), getattr(ref, attr), rtol=1e-12, atol=1e-25)

@@ -25,6 +25,7 @@ being returned as data.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from collections.abc import Iterator, Sequence
@@ -87,6 +88,9 @@ class RolloutInfo:
     original_instruction: str | None = None
     has_actions: bool = False
     n_frames: int = 0
+    # sha256 of each array's stored bytes, as the writer recorded them (None: a file from
+    # before checksums were written; only the HDF5 chunk checksums protect it then).
+    checksums: dict[str, str] | None = None
 
     @property
     def failed(self) -> bool:
@@ -141,6 +145,12 @@ def encode_rollout(
             isinstance(value, bool) or not isinstance(value, (int, np.integer))
         ):
             raise ValueError(f"{where}: {name} must be an int or None, got {value!r}")
+    # A non-finite value would make every model trained on the store fail: refused here.
+    for name in ("z0", "commands", "actions", "representations"):
+        value = getattr(rollout, name)
+        bad = None if value is None else non_finite(name, value)
+        if bad is not None:
+            raise ValueError(f"{where}: {bad}; a rollout's arrays must be finite")
     reps = rollout.representations
     with np.errstate(over="ignore"):  # overflow is reported below, with advice
         stored = reps.astype(manifest.representation_dtype, copy=False)
@@ -180,18 +190,25 @@ def encode_rollout(
 
     # The core driver builds the file in memory; nothing reaches the disk until the caller's
     # atomic write, so an interrupted encode leaves no trace.
+    arrays = {
+        "z0": rollout.z0.astype(np.float32),
+        "commands": rollout.commands.astype(np.float32),
+        "representations": stored,
+    }
+    if rollout.actions is not None:
+        arrays["actions"] = rollout.actions.astype(np.float32)
+    if frames is not None:
+        arrays["frames/jpeg"], arrays["frames/offsets"] = jpeg.pack(frames)
+    meta["checksums"] = {name: array_checksum(a) for name, a in arrays.items()}
     with h5py.File(f"{rid}-in-memory", "w", driver="core", backing_store=False) as f:
         f.attrs["meta"] = dumps(meta)
-        _array(f, "z0", rollout.z0.astype(np.float32))
-        _array(f, "commands", rollout.commands.astype(np.float32))
-        if rollout.actions is not None:
-            _array(f, "actions", rollout.actions.astype(np.float32))
-        _array(f, "representations", stored)
+        for name in ("z0", "commands", "actions", "representations"):
+            if name in arrays:
+                _array(f, name, arrays[name])
         if frames is not None:
-            blob, offsets = jpeg.pack(frames)
             group = f.create_group("frames")
-            _array(group, "jpeg", blob)
-            _array(group, "offsets", offsets)
+            _array(group, "jpeg", arrays["frames/jpeg"])
+            _array(group, "offsets", arrays["frames/offsets"])
             group.attrs.update(
                 source=manifest.frames["source"],
                 height=int(frame_size[0]),
@@ -199,6 +216,27 @@ def encode_rollout(
             )
         f.flush()
         return f.id.get_file_image()
+
+
+def non_finite(name: str, data: np.ndarray) -> str | None:
+    """Where ``data`` (``(d,)`` or ``(T, d)``) first holds NaN or inf, or None if nowhere.
+
+    Example:
+        >>> non_finite("commands", np.array([[0.0, 1.0], [np.nan, 0.0]]))
+        'commands at step 2, element 0, is nan'
+    """
+    a = np.asarray(data)
+    if a.size == 0 or np.isfinite(a).all():  # one pass in the common case
+        return None
+    where = np.argwhere(~np.isfinite(a))[0]
+    if a.ndim == 1:
+        return f"{name} element {where[0]} is {a[tuple(where)]}"
+    return f"{name} at step {where[0] + 1}, element {where[1]}, is {a[tuple(where)]}"
+
+
+def array_checksum(data: np.ndarray) -> str:
+    """sha256 of an array's bytes in C order (what a rollout file's ``checksums`` hold)."""
+    return hashlib.sha256(np.ascontiguousarray(data).data).hexdigest()
 
 
 def _same_finiteness(wide: np.ndarray, narrow: np.ndarray) -> bool:
@@ -234,14 +272,50 @@ def _field(meta: dict[str, Any], name: str, kind: type, *, required: bool = True
     return value
 
 
+def _hard_link(f: h5py.File, name: str) -> bool:
+    """Whether ``name`` exists and every component of it is a hard link inside the file.
+
+    Soft and external links are refused without being followed (following an external
+    link opens another file, which may be anything, a FIFO included).
+    """
+    group = h5py.h5g.open(f.id, b"/")
+    parts = name.split("/")
+    for i, part in enumerate(parts):
+        key = part.encode()
+        if not group.links.exists(key):
+            return False
+        kind = group.links.get_info(key).type
+        if kind != h5py.h5l.TYPE_HARD:
+            what = "a soft link" if kind == h5py.h5l.TYPE_SOFT else "an external link"
+            raise _Bad(
+                f"{'/'.join(parts[: i + 1])!r} is {what}; a rollout file must hold its data itself"
+            )
+        if i < len(parts) - 1:
+            group = h5py.h5g.open(group, key)
+    return True
+
+
 def _dataset(f: h5py.File, name: str, shape: tuple[int, ...] | None, dtype: str, *, required=True):
-    """Shape and dtype of a dataset through the low-level API (a third of ``f[name]``'s cost)."""
+    """Shape and dtype of a dataset through the low-level API (a third of ``f[name]``'s cost).
+
+    Only data stored inside the file is accepted: no links to elsewhere, no external
+    storage (raw bytes of any other file), no virtual datasets.
+    """
+    if not _hard_link(f, name):
+        if required:
+            raise _Bad(f"missing dataset {name!r}")
+        return None
     try:
         d = h5py.h5d.open(f.id, name.encode())
     except KeyError:
         if required:
             raise _Bad(f"missing dataset {name!r}") from None
         return None
+    plist = d.get_create_plist()
+    if plist.get_external_count():
+        raise _Bad(f"dataset {name!r} keeps its data in an external file; refused")
+    if plist.get_layout() == h5py.h5d.VIRTUAL:
+        raise _Bad(f"dataset {name!r} is a virtual dataset (data from other files); refused")
     if d.dtype != np.dtype(dtype):
         raise _Bad(f"dataset {name!r} has dtype {d.dtype}, expected {dtype}")
     if shape is not None and d.shape != shape:
@@ -279,6 +353,11 @@ def _parse(f: h5py.File, path: Path, manifest: StoreManifest) -> RolloutInfo:
     if level is not None and level not in LEVELS:
         raise _Bad(f"level {level} is not in 1-5")
     shift = _field(meta, "shift", dict)
+    checksums = _field(meta, "checksums", dict, required=False)
+    if checksums is not None and not all(
+        isinstance(v, str) and len(v) == 64 for v in checksums.values()
+    ):
+        raise _Bad("metadata 'checksums' must map array names to sha256 hex digests")
 
     _dataset(f, "z0", (manifest.z0_dim,), "float32")
     _dataset(f, "commands", (T, COMMAND_DIM), "float32")
@@ -318,6 +397,7 @@ def _parse(f: h5py.File, path: Path, manifest: StoreManifest) -> RolloutInfo:
         original_instruction=_field(meta, "original_instruction", str, required=False),
         has_actions=actions is not None,
         n_frames=n_frames,
+        checksums=checksums,
     )
 
 
@@ -344,11 +424,23 @@ def _checked(path: Path, manifest: StoreManifest) -> Iterator[tuple[h5py.File, R
             raise InvalidRolloutFile(path, f"unreadable structure ({err})") from None
 
 
-def _read_all(group: h5py.Group, name: str) -> np.ndarray:
+def _read_all(group: h5py.Group, name: str, checksums: dict[str, str] | None = None) -> np.ndarray:
     try:
-        return group[name][()]
+        data = group[name][()]
     except OSError as err:  # a Fletcher-32 mismatch or a truncated chunk
         raise _Bad(f"dataset {name!r} is damaged ({err})") from None
+    bad = non_finite(name, data) if data.dtype.kind == "f" else None
+    if bad is not None:  # written by another tool, or edited: unusable for scoring
+        raise _Bad(f"{bad}; a rollout's arrays must be finite")
+    if checksums is not None:
+        if name not in checksums:
+            raise _Bad(f"metadata 'checksums' has no entry for dataset {name!r}")
+        if array_checksum(data) != checksums[name]:
+            raise _Bad(
+                f"dataset {name!r} does not match its sha256 in the metadata (the file was "
+                "modified after it was written)"
+            )
+    return data
 
 
 def read_info(
@@ -365,7 +457,7 @@ def read_info(
         if verify_data:
             for name in ("z0", "commands", "actions", "representations", "frames/jpeg"):
                 if name in f:
-                    _read_all(f, name)
+                    _read_all(f, name, info.checksums)
     return info
 
 
@@ -380,8 +472,9 @@ def read_rollout(
         InvalidRolloutFile: naming the file and what is wrong with it.
     """
     with _checked(Path(path), manifest) as (f, info):
-        arrays = {n: _read_all(f, n) for n in ("z0", "commands", "representations")}
-        actions = _read_all(f, "actions") if info.has_actions else None
+        sums = info.checksums
+        arrays = {n: _read_all(f, n, sums) for n in ("z0", "commands", "representations")}
+        actions = _read_all(f, "actions", sums) if info.has_actions else None
     reps = arrays["representations"]
     if representation_dtype is not None:
         reps = reps.astype(representation_dtype, copy=False)
@@ -412,4 +505,4 @@ def read_frames(path: Path | str, manifest: StoreManifest) -> np.ndarray:
     with _checked(Path(path), manifest) as (f, info):
         if not info.n_frames:
             raise _Bad("has no frames (recorded without record_frames=True)")
-        return jpeg.unpack(_read_all(f, "frames/jpeg"), f["frames/offsets"][()])
+        return jpeg.unpack(_read_all(f, "frames/jpeg", info.checksums), f["frames/offsets"][()])

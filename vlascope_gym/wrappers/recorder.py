@@ -13,7 +13,7 @@ import numpy as np
 from vlascope_gym.agents.base import AgentStep, VLAAgent
 from vlascope_gym.data.frames import encode_jpeg
 from vlascope_gym.data.manifest import MANIFEST_NAME
-from vlascope_gym.data.rollout_file import check_rollout_id, rollout_path
+from vlascope_gym.data.rollout_file import check_rollout_id, non_finite, rollout_path
 from vlascope_gym.data.writer import RolloutWriter
 from vlascope_gym.scoring.rollout import Rollout
 from vlascope_gym.taxonomy import CATEGORIES, IN_DISTRIBUTION
@@ -300,6 +300,14 @@ class RolloutRecorder(gym.Wrapper):
                 f"RolloutRecorder: representation at step {k} has shape {rep.shape}, expected "
                 f"{expected or '(d_h,)'}"
             )
+        checked = [("command", command), ("action", env_action), ("representation", rep)]
+        for name, value in [("z0", ep.z0)] * (k == 1) + checked:
+            bad = non_finite(name, value)
+            if bad is not None:
+                raise ValueError(
+                    f"RolloutRecorder, step {k}: {bad} (in float32); a rollout's arrays must "
+                    "be finite, so this episode is not recorded"
+                )
         ep.commands.append(command)
         ep.actions.append(env_action)
         ep.representations.append(rep)

@@ -61,21 +61,44 @@ def write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def holds_report(path: Path) -> bool:
+    """Whether directory ``path`` holds a report of this command (to be replaced)."""
+    return (path / "report.json").is_file() or (path / "report.md").is_file()
+
+
 def write_report(out: Path, ev, header: str = "") -> None:
-    """Write the report files of an :class:`~vlascope_gym.report.evaluation.Evaluation`."""
+    """Write the report files of an :class:`~vlascope_gym.report.evaluation.Evaluation`.
+
+    The folder is written as a whole (:func:`vlascope_gym.atomic_dir.replace_directory`):
+    it is the old report or the new one at every instant, never a mix.
+    """
+    from vlascope_gym.atomic_dir import replace_directory
     from vlascope_gym.report import plots, tables
 
-    out.mkdir(parents=True, exist_ok=True)
-    k_min = ev.method.k_min
-    figures = plots.write_figures(ev.results, ev.method.predictions, k_min, out)
-    write_text(out / "report.json", tables.to_json(ev.results))
-    write_text(out / "report.md", tables.to_markdown(ev.results, figures, header))
-    predictions = [p.to_dict() for p in ev.method.predictions]
-    write_text(out / "predictions.json", json.dumps(predictions, allow_nan=False) + "\n")
-    write_text(out / "timing.json", json.dumps(ev.timing, indent=1) + "\n")
+    def write(tmp: Path) -> None:
+        figures = plots.write_figures(ev.results, ev.method.predictions, ev.method.k_min, tmp)
+        write_text(tmp / "report.json", tables.to_json(ev.results))
+        write_text(tmp / "report.md", tables.to_markdown(ev.results, figures, header))
+        predictions = [p.to_dict() for p in ev.method.predictions]
+        write_text(tmp / "predictions.json", json.dumps(predictions, allow_nan=False) + "\n")
+        write_text(tmp / "timing.json", json.dumps(ev.timing, indent=1) + "\n")
+
+    # The old report's own files (the four above and the figures its report.md links)
+    # go; anything else in the folder (a header.md, notes) is kept.
+    fixed = {"report.json", "report.md", "predictions.json", "timing.json"}
+    try:
+        old_md = (out / "report.md").read_text()
+    except (OSError, UnicodeDecodeError):
+        old_md = ""
+
+    def keep(p: Path) -> bool:
+        return p.name not in fixed and f"]({p.name})" not in old_md
+
+    replace_directory(out, write, is_ours=holds_report, what="report", keep=keep)
 
 
 def run(args: argparse.Namespace) -> int:
+    from vlascope_gym.atomic_dir import check_target
     from vlascope_gym.report import evaluation, tables
     from vlascope_gym.store_input import InputError
 
@@ -85,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--memory-budget-mb must be >= 1, got {args.memory_budget_mb}")
         header = args.header.read_text() if args.header is not None else ""
         baselines = baseline_harness.check_arguments(args)
+        check_target(args.out, holds_report, "report")  # before hours of work, not after
     except (InputError, ValueError, OSError) as err:
         return store_commands.fail("evaluate", str(err))
 
@@ -113,7 +137,10 @@ def run(args: argparse.Namespace) -> int:
         "tasks": sorted(set(ds.task_ids.tolist())),
         "skipped": [str(x) for x in s.skipped],
     }
-    write_report(args.out, ev, header)
+    try:
+        write_report(args.out, ev, header)
+    except OSError as err:  # a full disk: the old report folder, if any, is intact
+        return s.fail(f"could not write the report to {args.out}: {err}")
 
     r = ev.results
     risk = {x["step"]: x for x in r["risk"]}

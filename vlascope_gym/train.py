@@ -45,11 +45,15 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     from vlascope_gym import scoring
+    from vlascope_gym.atomic_dir import check_target
     from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
+    from vlascope_gym.scoring.export import holds_bundle
     from vlascope_gym.store_input import InputError
 
     try:
         s = store_commands.setup("train", args)
+        # Refused now, not after the fit: --out must be new, empty or a bundle.
+        check_target(args.out, holds_bundle, "bundle")
     except (InputError, ValueError) as err:
         return store_commands.fail("train", str(err))
     model = s.model
@@ -78,12 +82,16 @@ def run(args: argparse.Namespace) -> int:
 
     stages.set_postfix_str(_STAGES[2])
     metadata = {"data": str(args.data), "n_rollouts": len(s.dataset)}
-    path = fitted.export(
-        args.out,
-        metadata=metadata,
-        alarm=alarm and alarm.to_manifest(),
-        agent=_trained_agent(s.dataset.manifest.agent),
-    )
+    try:
+        path = fitted.export(
+            args.out,
+            metadata=metadata,
+            alarm=alarm and alarm.to_manifest(),
+            agent=_trained_agent(s.dataset.manifest.agent),
+        )
+    except (OSError, ValueError) as err:  # a full disk: the old bundle, if any, is intact
+        stages.close()
+        return s.fail(f"could not write the bundle to {args.out}: {err}")
     stages.update()
     stages.close()
 

@@ -25,9 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +35,7 @@ from skl2onnx.common.data_types import DoubleTensorType, guess_proto_type
 from skl2onnx.operator_converters.scaler_op import convert_sklearn_scaler
 from skl2onnx.shape_calculators.scaler import calculate_sklearn_scaler_output_shapes
 
+from vlascope_gym.atomic_dir import check_target, replace_directory
 from vlascope_gym.scoring.characterizer import ConstantScaler
 from vlascope_gym.scoring.scaler import FastStandardScaler
 from vlascope_gym.taxonomy import SHIFT_TYPES
@@ -196,6 +194,15 @@ def build_manifest(model, metadata: dict | None = None, alarm: dict | None = Non
     }
 
 
+def holds_bundle(path: Path) -> bool:
+    """Whether directory ``path`` holds a bundle (its manifest says so), to be replaced."""
+    try:
+        manifest = json.loads((path / MANIFEST).read_text())
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("format") == FORMAT
+
+
 def sha256_of(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
@@ -209,8 +216,11 @@ def export_bundle(
 ) -> Path:
     """Write ``model``'s bundle into directory ``path`` (created if needed) and return it.
 
-    Files are written into a temporary sibling directory first and moved in afterwards,
-    the manifest last, so a failed export leaves an existing bundle as it was.
+    The bundle is written into a temporary sibling directory and swapped in for ``path``
+    as a whole (:func:`vlascope_gym.atomic_dir.replace_directory`): at every instant
+    ``path`` is the old bundle or the new one, so a failed or killed export leaves the old
+    one as it was. A ``path`` that is a non-empty directory not holding a bundle is refused.
+
 
     Args:
         metadata: JSON-serialisable extra fields, stored under ``manifest["metadata"]``
@@ -219,17 +229,15 @@ def export_bundle(
             ``RiskMonitorWrapper(alarm="conformal")``).
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"bundle path {path} exists and is not a directory")
+    check_target(path, holds_bundle, "bundle")
     manifest = build_manifest(model, metadata, alarm)
     try:
         json.dumps(manifest)
     except TypeError as err:
         raise ValueError(f"metadata must be JSON-serialisable: {err}") from None
     graphs = build_graphs(model)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
+
+    def write(tmp: Path) -> None:
         for name, graph in graphs.items():
             onnx.save_model(graph, tmp / name)
         np.savez(tmp / RISK_STREAM, **model.risk_params_.arrays())
@@ -238,9 +246,9 @@ def export_bundle(
             for name in BUNDLE_FILES
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        path.mkdir(exist_ok=True)
-        for name in (*BUNDLE_FILES, MANIFEST):
-            os.replace(tmp / name, path / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+
+    def keep(p: Path) -> bool:  # a user's own files in the directory stay
+        return p.name not in (*BUNDLE_FILES, MANIFEST)
+
+    replace_directory(path, write, is_ours=holds_bundle, what="bundle", keep=keep)
     return path

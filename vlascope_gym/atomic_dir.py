@@ -1,0 +1,140 @@
+"""Replacing an output directory as a whole: at every instant it is the old one or the new one.
+
+A bundle (``vlascope train --out``) and a report folder (``vlascope evaluate --out``) are
+sets of files that only make sense together. :func:`replace_directory` builds the new
+set in a temporary sibling directory (``.NAME.tmp-PID-XXXX``) and then swaps the two
+directories with one ``renameat2(RENAME_EXCHANGE)`` system call, so a crash or a
+``kill -9`` at any point leaves either the complete old directory or the complete new one,
+never a mix. Where the exchange is not available (not Linux, or a file system without it)
+the old directory is first renamed aside and the new one renamed in: two renames, with an
+instant between them in which the path does not exist (the old set survives beside it as
+``.NAME.old-PID-XXXX``).
+
+Temporaries left by a killed process are removed by the next replacement of the same
+directory (those whose process is gone). A directory that is not empty and does not hold
+what is being written (``is_ours``) is refused instead of being replaced.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import os
+import re
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+_TEMP = re.compile(r"\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-")
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically; False where the system cannot (then nothing changed)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p]
+    renameat2.argtypes += [ctypes.c_uint]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, f"cannot swap {a} and {b}: {os.strerror(err)}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(target: Path) -> list[Path]:
+    """Remove ``target``'s temporaries whose process has ended; return what was removed.
+
+    Also those of earlier versions (``.NAME.XXXXXXXX``, no process id) an hour old or more.
+    """
+    removed = []
+    if not target.parent.is_dir():
+        return removed
+    legacy = re.compile(rf"\.{re.escape(target.name)}\.[a-z0-9_]{{8}}$")
+    for p in target.parent.iterdir():
+        if not p.is_dir():
+            continue
+        m = _TEMP.match(p.name)
+        stale = m and m["name"] == target.name and not _alive(int(m["pid"]))
+        if stale or (legacy.match(p.name) and time.time() - p.stat().st_mtime > 3600):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
+
+
+def check_target(target: Path, is_ours: Callable[[Path], bool], what: str) -> None:
+    """Refuse a target that is a file, or a non-empty directory not holding ``what``."""
+    if target.exists() and not target.is_dir():
+        raise ValueError(f"{target} exists and is not a directory; pass a directory for the {what}")
+    if target.is_dir() and any(target.iterdir()) and not is_ours(target):
+        raise ValueError(
+            f"{target} is a non-empty directory that does not hold a {what}; pass a new or "
+            f"empty directory (or one holding a {what}, which is then replaced as a whole)"
+        )
+
+
+def replace_directory(
+    target: str | Path,
+    build: Callable[[Path], None],
+    *,
+    is_ours: Callable[[Path], bool],
+    what: str,
+    keep: Callable[[Path], bool] | None = None,
+) -> Path:
+    """Build the new contents with ``build(tmp)`` and swap them in for ``target``.
+
+    Args:
+        target: the directory to create or replace (its parent is created if needed).
+        build: writes the complete new contents into the empty directory it is given.
+        is_ours: whether an existing non-empty ``target`` holds what is written here (it
+            is refused otherwise).
+        what: what the directory holds, for messages ("bundle", "report").
+        keep: which entries of the old directory that ``build`` did not write are carried
+            over into the new one (a user's own files); by default none.
+
+    Raises:
+        ValueError: ``target`` is a file, or a non-empty directory that is not ours.
+        OSError: writing failed (a full disk); ``target`` is unchanged and the temporary
+            directory removed.
+    """
+    target = Path(target)
+    check_target(target, is_ours, what)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(target)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-{os.getpid()}-", dir=target.parent))
+    try:
+        build(tmp)
+        if keep is not None and target.is_dir():
+            for entry in target.iterdir():
+                if not (tmp / entry.name).exists() and keep(entry):
+                    copy = shutil.copytree if entry.is_dir() else shutil.copy2
+                    copy(entry, tmp / entry.name)
+        os.chmod(tmp, 0o755)  # mkdtemp's 0o700 would make the result private
+        if not target.exists():
+            os.rename(tmp, target)  # atomic; fails if another process created it meanwhile
+            return target
+        if not _exchange(tmp, target):
+            old = tmp.with_name(tmp.name.replace(".tmp-", ".old-", 1))
+            os.rename(target, old)
+            os.rename(tmp, target)
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # the old contents after an exchange
+    return target

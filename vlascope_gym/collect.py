@@ -12,6 +12,13 @@ it; they may write to one directory. Workers: --workers N runs N processes, each
 own envs and agent. Every episode depends only on its spec (reset seed, initial state,
 shift level; the agent is reset before it and the shift detached from the reused env after
 it), so the store's contents are the same whatever the worker count or episode order.
+
+On a Ray cluster: --ray HEAD:6379 (after `ray start` on each machine), or --ray local for a
+Ray runtime on this machine alone; --workers is then the number of actors in all, each a
+long-lived episode runner (envs and agent kept warm; --gpus-per-worker for a VLA on a GPU).
+The actors send each rollout back and this process writes it, so no shared file system is
+needed; resume and --shard mean the same. An episode whose actor dies is retried on another,
+--attempts times at most, then reported as failed (a later run tries it again).
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ __all__ = [
     "add_arguments",
     "bounded_int",
     "count",
+    "gpu_share",
     "parse_shard",
     "parse_tasks",
     "parse_types",
@@ -113,6 +121,19 @@ def positive_int(text: str) -> int:
     return value
 
 
+def gpu_share(text: str) -> float:
+    """A GPU count per actor in 0-16; fractions share a GPU (0.5: two actors each)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value <= 16:  # also false for nan
+        raise argparse.ArgumentTypeError(
+            f"expected a number of GPUs in 0-16 (e.g. 1, or 0.5 to share one); got {text!r}"
+        )
+    return value
+
+
 def count(text: str) -> int:
     try:
         value = int(text)
@@ -147,7 +168,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--types", type=parse_types, default="all", help="shift types, e.g. camera,light, or all"
     )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="store directory")
-    parser.add_argument("--workers", type=positive_int, default=1, help="processes")
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="processes; with --ray, actors in all (over the cluster's nodes)",
+    )
+    parser.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="run on a Ray cluster: its address (HEAD:6379), or 'local' for this machine "
+        "(needs the [ray] extra)",
+    )
+    parser.add_argument(
+        "--gpus-per-worker",
+        type=gpu_share,
+        default=0.0,
+        help="with --ray: GPUs per actor (1 for OpenVLA; 0.5 puts two on a GPU)",
+    )
+    parser.add_argument(
+        "--attempts",
+        type=bounded_int(1, 100, "--attempts"),
+        default=3,
+        help="with --ray: actors that may die on one episode before it is reported failed",
+    )
     parser.add_argument(
         "--shard", type=parse_shard, default="1/1", help="I/N: take the I-th of N shares"
     )
@@ -178,8 +222,20 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.agent != "openvla" and args.checkpoint is not None:
         raise UsageError(f"--checkpoint is for --agent openvla, not --agent {args.agent}")
+    if args.ray is None and args.gpus_per_worker:
+        raise UsageError("--gpus-per-worker is for --ray; local workers use the GPU they see")
+    if args.ray is not None:
+        import importlib.util
 
-    from vlascope_gym.data.collection import collect, summary_table
+        if not args.ray.strip():
+            raise UsageError("--ray needs a cluster address like HEAD:6379, or 'local'")
+        if importlib.util.find_spec("ray") is None:
+            raise UsageError(
+                "--ray needs Ray, which is not installed: pip install 'vlascope-gym[ray]' "
+                '(or pip install -e ".[ray]" in a checkout)'
+            )
+
+    from vlascope_gym.data.collection import collect, rollout_id, summary_table
     from vlascope_gym.data.errors import StoreMismatchError
     from vlascope_gym.perturb import ShiftSampler
 
@@ -190,11 +246,12 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         types=args.types,
     )
+    where = "worker(s)" if args.ray is None else f"Ray actor(s) on {args.ray}"
     shard_note = f", shard {args.shard[0]}/{args.shard[1]}" if args.shard[1] > 1 else ""
     print(
         f"protocol: {len(protocol)} episodes ({len(args.tasks)} task(s) x ({args.id_per_task} "
         f"in-distribution + {len(args.types)} shift type(s) x {args.ood_per_type})){shard_note}; "
-        f"agent {args.agent}; {args.workers} worker(s); store {args.out}"
+        f"agent {args.agent}; {args.workers} {where}; store {args.out}"
     )
     try:
         result = collect(
@@ -211,6 +268,9 @@ def run(args: argparse.Namespace) -> int:
             shard=args.shard,
             limit=args.limit,
             record_frames=args.frames,
+            ray=args.ray,
+            gpus_per_worker=args.gpus_per_worker,
+            attempts=args.attempts,
         )
     except (StoreMismatchError, ValueError) as err:
         print(f"vlascope collect: {err}")
@@ -219,6 +279,8 @@ def run(args: argparse.Namespace) -> int:
         f"\n{result.already} already stored, {len(result.recorded)} recorded now, "
         f"{len(result.planned) - result.already - len(result.recorded)} left\n"
     )
+    for spec, reason in result.failed:
+        print(f"failed: {rollout_id(spec)} ({spec}): {reason}")
     print(summary_table(result.out, result.planned))
     state = "complete" if result.complete else "incomplete: run the same command again to resume"
     print(f"\nstore: {result.out.resolve()} ({state})")

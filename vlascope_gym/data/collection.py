@@ -14,13 +14,16 @@ protocol on the built-in scene, each under its shift, and records them with
   Every episode depends only on its spec: the reset seed, initial state and shift level;
   the agent is reset before it and the shift detached from the reused scene env after it.
   So the store's contents do not depend on the worker count or the episode order.
+- Ray: ``ray="HEAD:6379"`` (or ``"local"``) runs the episodes on long-lived actors of a Ray
+  cluster instead (:mod:`vlascope_gym.data.ray_collection`); they send each rollout back as
+  arrays and this process writes it, so the nodes need no shared file system.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +31,7 @@ __all__ = [
     "AGENTS",
     "CollectConfig",
     "CollectResult",
+    "EpisodeRunner",
     "EpisodeResult",
     "check_shard",
     "collect",
@@ -166,20 +170,24 @@ class CollectResult:
         planned: the rollout ids of this shard of the protocol, in order.
         already: how many of them the store held before this run.
         recorded: the episodes this run recorded, in the order they finished.
+        failed: ``(spec, reason)`` of the episodes given up on (on Ray: their actor died
+            on every attempt); a later run tries them again.
     """
 
     out: Path
     planned: list[str]
     already: int
     recorded: list[EpisodeResult]
+    failed: list[tuple[Any, str]] = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
         return self.already + len(self.recorded) == len(self.planned)
 
 
-class _Worker:
-    """One process's envs (one per task, the last few kept) and agent."""
+class EpisodeRunner:
+    """One process's envs (one per task, the last few kept) and agent: a local pool's
+    worker, or a Ray actor (:mod:`vlascope_gym.data.ray_collection`)."""
 
     def __init__(self, config: CollectConfig) -> None:
         self.config = config
@@ -195,12 +203,15 @@ class _Worker:
                 old = next(iter(self.envs))
                 self.envs.pop(old).close()
                 self.agents.pop(old, None)
+            # No passive env checker: gymnasium 1.4's fails the first step after a first
+            # reset that raised (the layout shift redraws after a collision that way).
             self.envs[task_id] = gym.make(
                 ENV_ID,
                 task_id=task_id,
                 camera_size=self.config.camera_size,
                 max_steps=self.config.max_steps,
                 visual_quality=self.config.visual_quality,
+                disable_env_checker=True,
             )
         return self.envs[task_id]
 
@@ -225,22 +236,24 @@ class _Worker:
                 )
         return self.shared_agent
 
-    def run(self, spec) -> EpisodeResult:
+    def run(self, spec, writer=None) -> EpisodeResult:
+        """Play and record one episode; into the store, or through ``writer`` when given."""
         from vlascope_gym.wrappers.recorder import RolloutRecorder
 
         c = self.config
         base = self._env(spec.task_id)
         agent = self._agent(spec.task_id, base)
         shifted = spec.wrap(base)
-        recorder = RolloutRecorder(
-            shifted,
-            agent=agent,
-            path=c.out,
-            record_frames=c.record_frames,
-            agent_config=c.agent_description(),
-            env_config=c.env_description(),
-            shift_config=c.shift_description(),
-        )
+        if writer is None:
+            store = {
+                "path": c.out,
+                "agent_config": c.agent_description(),
+                "env_config": c.env_description(),
+                "shift_config": c.shift_description(),
+            }
+        else:
+            store = {"writer": writer}
+        recorder = RolloutRecorder(shifted, agent=agent, record_frames=c.record_frames, **store)
         rid = rollout_id(spec)
         kwargs = spec.reset_kwargs()
         try:
@@ -263,14 +276,14 @@ class _Worker:
         self.envs.clear()
 
 
-_WORKER: _Worker | None = None
+_WORKER: EpisodeRunner | None = None
 
 
 def _init_worker(config: CollectConfig) -> None:
     global _WORKER
     import vlascope_gym  # noqa: F401  (registers the env id in this process)
 
-    _WORKER = _Worker(config)
+    _WORKER = EpisodeRunner(config)
 
 
 def _run_spec(spec) -> EpisodeResult:
@@ -293,6 +306,9 @@ def collect(
     limit: int | None = None,
     record_frames: bool = False,
     progress: bool = True,
+    ray: str | None = None,
+    gpus_per_worker: float = 0.0,
+    attempts: int = 3,
 ) -> CollectResult:
     """Run the episodes of ``protocol`` (this shard of it) that ``out`` does not hold yet.
 
@@ -301,11 +317,19 @@ def collect(
         out: the store directory (created if needed).
         agent: ``"scripted"``, ``"oracle"`` or ``"openvla"`` (with ``checkpoint``).
         visual_quality: ``"fast"`` (low-poly visual meshes, same physics) or ``"full"``.
-        workers: processes; 1 runs in this process.
+        workers: processes; 1 runs in this process. With ``ray``: actors in all (over
+            the cluster's nodes, as its resources allow; one CPU each).
         shard: ``(I, N)``: this run's share of the protocol (see :func:`shard_specs`).
         limit: record at most this many new rollouts, then stop (resume later).
         record_frames: store JPEG frames too.
         progress: show a progress bar (rollouts done, success rate so far, ETA).
+        ray: a Ray cluster address (``"HEAD:6379"``), or ``"local"`` to start a Ray runtime
+            on this machine (loopback only) for this call; ``None`` runs without Ray. A
+            process already connected to Ray (``ray.init``) uses that connection.
+        gpus_per_worker: GPUs each Ray actor claims (e.g. 1 for OpenVLA; 0.5 puts two on a
+            GPU); its agent then runs on that GPU.
+        attempts: on Ray, how many actors may die running one episode before it is given up
+            (listed in ``CollectResult.failed``; a later run tries it again).
 
     Example:
         >>> import tempfile
@@ -327,6 +351,10 @@ def collect(
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 0):
         raise ValueError(f"limit must be None or an int >= 0, got {limit!r}")
+    if ray is not None:
+        from vlascope_gym.data.ray_collection import check_ray_options
+
+        check_ray_options(ray, gpus_per_worker, attempts)
     shard = check_shard(shard)
     config = CollectConfig(
         out=str(out),
@@ -373,7 +401,13 @@ def collect(
             bar.set_postfix(success=f"{100 * sum(successes) / len(successes):.0f}%")
 
     try:
-        if workers == 1:
+        if ray is not None:
+            from vlascope_gym.data.ray_collection import run_on_ray
+
+            result.failed = run_on_ray(
+                ray, config, pending, workers, record, gpus_per_worker, attempts
+            )
+        elif workers == 1:
             _init_worker(config)
             try:
                 for spec in pending:

@@ -116,6 +116,11 @@ class RolloutRecorder(gym.Wrapper):
             and keyword arguments, and an existing one is not checked.
         id_prefix: prefix of automatic rollout ids.
         overwrite: replace stored rollouts with the same id instead of raising.
+        writer: a :class:`~vlascope_gym.data.RolloutWriter` (or subclass) that takes the
+            finished episodes instead of one made here; its settings are then the store's, so
+            leave out ``path``, ``representation_dtype``, ``jpeg_quality``, the three configs
+            and ``overwrite``. A subclass can hand rollouts elsewhere: ``vlascope collect
+            --ray`` sends them from its actors to the driver, which writes them.
     """
 
     def __init__(
@@ -123,7 +128,7 @@ class RolloutRecorder(gym.Wrapper):
         env: gym.Env,
         *,
         agent: VLAAgent,
-        path: str | Path,
+        path: str | Path | None = None,
         record_frames: bool = False,
         frame_key: str = "agentview_image",
         jpeg_quality: int = 90,
@@ -135,6 +140,7 @@ class RolloutRecorder(gym.Wrapper):
         shift_config: dict[str, Any] | None = None,
         id_prefix: str = "rollout",
         overwrite: bool = False,
+        writer: RolloutWriter | None = None,
     ) -> None:
         super().__init__(env)
         if not isinstance(agent, VLAAgent):
@@ -153,17 +159,32 @@ class RolloutRecorder(gym.Wrapper):
         self.default_task_id = task_id
         self.default_instruction = instruction
         self.id_prefix = id_prefix
-        is_new = not (Path(path) / MANIFEST_NAME).exists()
-        self.writer = RolloutWriter(
-            path,
-            representation_dtype=representation_dtype,
-            frame_source=frame_key if record_frames else None,
-            jpeg_quality=jpeg_quality,
-            agent=agent_config if agent_config is not None or not is_new else _describe(agent),
-            env=env_config if env_config is not None or not is_new else _describe_env(env),
-            shifts=shift_config,
-            overwrite=overwrite,
-        )
+        if writer is not None:
+            self.writer = _check_writer(
+                writer,
+                frame_key if record_frames else None,
+                path=path,
+                representation_dtype=representation_dtype,
+                jpeg_quality=None if jpeg_quality == 90 else jpeg_quality,
+                agent_config=agent_config,
+                env_config=env_config,
+                shift_config=shift_config,
+                overwrite=overwrite or None,
+            )
+        elif path is None:
+            raise ValueError("RolloutRecorder needs path= (the store directory) or writer=")
+        else:
+            is_new = not (Path(path) / MANIFEST_NAME).exists()
+            self.writer = RolloutWriter(
+                path,
+                representation_dtype=representation_dtype,
+                frame_source=frame_key if record_frames else None,
+                jpeg_quality=jpeg_quality,
+                agent=agent_config if agent_config is not None or not is_new else _describe(agent),
+                env=env_config if env_config is not None or not is_new else _describe_env(env),
+                shifts=shift_config,
+                overwrite=overwrite,
+            )
         self.written: list[Path] = []
         """The files written so far, in order."""
         self._episode: _Episode | None = None
@@ -379,6 +400,23 @@ def _check_frame_space(space: gym.Space, key: str) -> None:
         raise ValueError(
             f"record_frames: observation {key!r} must be a uint8 (H, W, 3) Box, got {sub}"
         )
+
+
+def _check_writer(writer: Any, frame_source: str | None, **left_out: Any) -> RolloutWriter:
+    if not isinstance(writer, RolloutWriter):
+        raise TypeError(f"writer must be a RolloutWriter, got {type(writer).__name__}")
+    given = [name for name, value in left_out.items() if value is not None]
+    if given:
+        raise ValueError(
+            f"RolloutRecorder: with writer= the store's settings are the writer's; leave out "
+            f"{', '.join(given)}"
+        )
+    if frame_source is not None and writer.frame_source != frame_source:
+        raise ValueError(
+            f"RolloutRecorder: record_frames needs a writer with frame_source={frame_source!r}, "
+            f"got {writer.frame_source!r}"
+        )
+    return writer
 
 
 def _describe(obj: Any) -> dict[str, Any]:

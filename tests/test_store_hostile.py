@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import warnings
 
 import h5py
@@ -196,7 +197,6 @@ def test_data_from_outside_the_file_is_refused(store, tmp_path, capsys, kind, na
 
 
 def test_external_storage_on_a_fifo_is_refused_without_reading_it(store, tmp_path):
-    import os
     import threading
 
     from vlascope_gym.data.manifest import load_manifest
@@ -232,3 +232,45 @@ def test_an_edited_array_fails_its_checksum(store):
         ds[ds.rollout_ids.index(victim.stem)]
     with pytest.warns(UserWarning, match="does not match its sha256"):
         RolloutDataset(store, verify_data=True)
+
+
+# -- item 11: two collect runs on one store -------------------------------------------------
+
+COLLECT = (
+    "collect --agent oracle --tasks 1 --id-per-task 1 --ood-per-type 0 --camera-size 32 "
+    "--max-steps 10 --seed 3"
+).split()
+
+
+def test_a_second_collect_on_the_same_store_is_refused_at_once(tmp_path, capsys):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from vlascope_gym.data.store_lock import CollectLock, StoreBusyError
+
+    store = tmp_path / "store"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\n"
+         "from vlascope_gym.data.store_lock import CollectLock\n"
+         f"lock = CollectLock({str(store)!r}, (1, 1))\nprint('locked', flush=True)\n"
+         "time.sleep(600)"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        start = time.monotonic()
+        rc, out, err = run_cli([*COLLECT, "--out", str(store)], capsys)
+        assert rc == 2 and time.monotonic() - start < 30  # no episode was simulated
+        assert f"another vlascope collect (pid {holder.pid}) is collecting" in out + err
+        assert "Traceback" not in out + err
+        assert list(store.glob("*.h5")) == []
+        with CollectLock(store, (2, 2)):  # another shard runs beside it
+            pass
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    with CollectLock(store, (1, 1)):  # a killed holder leaves nothing that blocks
+        with pytest.raises(StoreBusyError, match=f"pid {os.getpid()}"):
+            CollectLock(store, (1, 1))

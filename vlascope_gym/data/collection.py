@@ -344,6 +344,7 @@ def collect(
 
     from vlascope_gym.data.atomic import remove_partial_files
     from vlascope_gym.data.dataset import list_rollout_ids
+    from vlascope_gym.data.store_lock import CollectLock
     from vlascope_gym.data.writer import RolloutWriter
     from vlascope_gym.envs.meshes import check_visual_quality
 
@@ -388,6 +389,7 @@ def collect(
         pending = pending[:limit]
     result = CollectResult(out, planned, already, [])
     successes = _stored_successes(out, set(planned) & done)
+    lock = CollectLock(out, shard)  # a second run of this shard is refused, not raced
     bar = tqdm(
         total=len(specs), initial=already, desc="rollouts", unit="rollout", disable=not progress
     )
@@ -418,6 +420,7 @@ def collect(
             _run_pool(config, pending, workers, record)
     finally:
         bar.close()
+        lock.release()
     return result
 
 

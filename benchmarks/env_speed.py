@@ -1,10 +1,13 @@
-"""Steps per second of the built-in LIBERO-Spatial scene: rendering off, 128 px and 256 px.
+"""Steps per second of the built-in LIBERO-Spatial scene: rendering off, 128 px and 256 px,
+``visual_quality="fast"`` (the default: low-poly visual meshes) against ``"full"``.
 
 Each configuration is one env (task ``--task``) stepped with zero actions from a fixed initial
 state: ``--steps`` steps per run, ``--repeats`` runs, configurations interleaved run by run so
 that a busy machine slows them alike. Reported: the median steps/s of each and its ratio to
 the rendering-off configuration with distractors (the baseline, measured in the same run).
-The distractor rows give the cost of keeping robosuite's six objects parked in the model.
+The distractor rows give the cost of keeping robosuite's six objects parked in the model; the
+last lines give the issue's two ratios: the fast 256 px step over the rendering-off step, and
+the full 256 px step over the fast one.
 
     python benchmarks/env_speed.py [--task 0] [--steps 60] [--repeats 5] [--json F]
 """
@@ -25,9 +28,11 @@ import vlascope_gym  # noqa: F401  (registers the env id)
 CONFIGS = {
     "rendering off": {"camera_size": None},
     "rendering off, no distractors": {"camera_size": None, "distractors": ()},
-    "128 px": {"camera_size": 128},
-    "256 px": {"camera_size": 256},
-    "256 px + wrist": {"camera_size": 256, "wrist_image": True},
+    "128 px, fast": {"camera_size": 128},
+    "256 px, fast": {"camera_size": 256},
+    "256 px, full": {"camera_size": 256, "visual_quality": "full"},
+    "256 px + wrist, fast": {"camera_size": 256, "wrist_image": True},
+    "256 px + wrist, full": {"camera_size": 256, "wrist_image": True, "visual_quality": "full"},
 }
 BASELINE = "rendering off"
 
@@ -70,10 +75,18 @@ def main(argv: list[str] | None = None) -> int:
         median = statistics.median(rates[name])
         rows.append({"config": name, "steps_per_s": median, "runs": rates[name]})
         print(f"| {name} | {median:.1f} | {1000 / median:.1f} | {median / base:.2f} |")
+    ms = {name: 1000 / statistics.median(rates[name]) for name in CONFIGS}
+    fast_over_off = ms["256 px, fast"] / ms[BASELINE]
+    full_over_fast = ms["256 px, full"] / ms["256 px, fast"]
     print(f"\nbaseline: {BASELINE}; task {args.task}; {args.steps} steps per run")
+    print(f"256 px fast step / rendering-off step: {fast_over_off:.2f}x (target <= 2.5)")
+    print(f"256 px full step / fast step: {full_over_fast:.2f}x (target >= 2.5)")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"task": args.task, "steps": args.steps, "rows": rows}, f, indent=2)
+            summary = {"fast_over_off": fast_over_off, "full_over_fast": full_over_fast}
+            json.dump(
+                {"task": args.task, "steps": args.steps, "rows": rows, **summary}, f, indent=2
+            )
     return 0
 
 

@@ -433,3 +433,32 @@ def test_docstring_examples_run(module_name):
 
     result = doctest.testmod(importlib.import_module(module_name), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("q01", float("nan"), r"\['q01'\]\[2\] is nan, expected a finite number"),
+        ("q99", 1e308, r"\['q99'\]\[2\] is 1e\+308, expected a finite number"),
+        ("q01", "0.1", r"\['q01'\] must be a non-empty list of numbers"),
+        ("mask", "false", r"\['mask'\] must be a list of true/false"),
+    ],
+)
+def test_absurd_action_statistics_are_refused_before_the_weights_load(
+    tmp_path, tiny_dir, field, value, match
+):
+    import shutil
+
+    path = shutil.copytree(tiny_dir, tmp_path / "ckpt")
+    stats_file = path / "dataset_statistics.json"
+    stats = json.loads(stats_file.read_text())
+    action = stats[DEFAULT_UNNORM_KEY]["action"]
+    action[field] = list(action.get(field, [True] * 7))
+    action[field][2] = value
+    stats_file.write_text(json.dumps(stats))
+    with pytest.raises(ValueError, match=match):
+        OpenVLAAgent.from_pretrained(path, unnorm_key="libero_spatial")
+
+
+def test_weights_come_from_safetensors(tiny_dir):
+    assert list(tiny_dir.glob("*.safetensors")) and not list(tiny_dir.glob("*.bin"))

@@ -107,15 +107,51 @@ def action_stats(norm_stats: Mapping[str, Any], unnorm_key: str) -> dict[str, np
             f"norm_stats[{unnorm_key!r}] must hold an 'action' dict with 'q01' and 'q99' lists "
             "(OpenVLA's dataset_statistics.json layout)"
         )
-    q01 = np.asarray(stats["q01"], dtype=np.float64)
-    q99 = np.asarray(stats["q99"], dtype=np.float64)
-    mask = np.asarray(stats.get("mask", np.ones_like(q01, dtype=bool)), dtype=bool)
-    if q01.ndim != 1 or q01.shape != q99.shape or q01.shape != mask.shape:
+    where = f"norm_stats[{unnorm_key!r}]['action']"
+    q01 = _bounds(stats["q01"], f"{where}['q01']")
+    q99 = _bounds(stats["q99"], f"{where}['q99']")
+    raw_mask = stats.get("mask")
+    if raw_mask is None:
+        mask = np.ones_like(q01, dtype=bool)
+    else:
+        # bool("false") is True: a string or a number would silently flip the gripper.
+        if not isinstance(raw_mask, (list, tuple)) or not all(
+            isinstance(m, (bool, np.bool_)) for m in raw_mask
+        ):
+            raise ValueError(f"{where}['mask'] must be a list of true/false, got {raw_mask!r}")
+        mask = np.array(raw_mask, dtype=bool)
+    if q01.shape != q99.shape or q01.shape != mask.shape:
         raise ValueError(
-            f"norm_stats[{unnorm_key!r}]['action'] q01, q99 and mask must be 1-D of equal "
-            f"length, got {q01.shape}, {q99.shape}, {mask.shape}"
+            f"{where} q01, q99 and mask must be 1-D of equal length, got {q01.shape}, "
+            f"{q99.shape}, {mask.shape}"
         )
+    if np.any(q01 > q99):
+        j = int(np.flatnonzero(q01 > q99)[0])
+        raise ValueError(f"{where}: q01[{j}] = {q01[j]} exceeds q99[{j}] = {q99[j]}")
     return {"q01": q01, "q99": q99, "mask": mask}
+
+
+MAX_ACTION_BOUND = 1e3
+"""Largest |q01|, |q99| accepted: commands are normalised deltas (about [-1, 1])."""
+
+
+def _bounds(values: Any, where: str) -> np.ndarray:
+    """A 1-D list of finite numbers within MAX_ACTION_BOUND, or a ValueError naming it."""
+    ok = isinstance(values, (list, tuple, np.ndarray)) and all(
+        isinstance(v, (int, float, np.number)) and not isinstance(v, (bool, np.bool_))
+        for v in np.asarray(values, dtype=object).reshape(-1)
+    )
+    q = np.asarray(values, dtype=np.float64) if ok else None
+    if q is None or q.ndim != 1 or len(q) == 0:
+        raise ValueError(f"{where} must be a non-empty list of numbers, got {values!r}")
+    bad = np.flatnonzero(~np.isfinite(q) | (np.abs(q) > MAX_ACTION_BOUND))
+    if len(bad):
+        j = int(bad[0])
+        raise ValueError(
+            f"{where}[{j}] is {q[j]}, expected a finite number with |value| <= "
+            f"{MAX_ACTION_BOUND:g} (an action quantile)"
+        )
+    return q
 
 
 def unnormalize(normalized: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:

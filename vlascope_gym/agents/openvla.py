@@ -358,7 +358,9 @@ class OpenVLAAgent:
                 f"{tinyvla.MODEL_TYPE!r} (TinyVLA)"
             )
         norm_stats = _checkpoint_norm_stats(path, config)
-        resolve_unnorm_key(norm_stats, unnorm_key)  # fail before loading weights
+        # Fail before loading weights: an unknown key, or NaN / absurd quantiles or a mask
+        # of strings, which would turn every command into NaN or flip the gripper.
+        action_stats(norm_stats, resolve_unnorm_key(norm_stats, unnorm_key))
 
         device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         if dtype is None:
@@ -369,6 +371,10 @@ class OpenVLAAgent:
             "trust_remote_code": trust_remote_code,
             "local_files_only": True,
         }
+        if any(path.glob("*.safetensors")):
+            # Weights from safetensors only (no pickle); a .bin-only checkpoint goes through
+            # transformers' torch.load(weights_only=True), which refuses arbitrary objects.
+            load_kwargs["use_safetensors"] = True
         if importlib.util.find_spec("accelerate") is not None:
             load_kwargs["low_cpu_mem_usage"] = True  # a 7B model is not built twice in RAM
         try:

@@ -120,11 +120,12 @@ def test_z0_is_kept_in_the_narrowest_exact_dtype(rollouts):
     np.testing.assert_array_equal(prep.z0[0], rollouts[0].z0)
 
 
-def test_pca_rows_across_blocks_and_consumed():
+@pytest.mark.parametrize("block_rows", [5, 100])  # straddled blocks; blocks of 64, 64, 100
+def test_pca_rows_across_blocks_and_consumed(block_rows):
     rng = np.random.default_rng(0)
-    store = PcaRows(40, 3, block_bytes=8 * 3 * 5)  # 5 rows a block: rollouts straddle blocks
+    store = PcaRows(80, 3, block_bytes=8 * 3 * block_rows)
     data = {}
-    for i in range(40):
+    for i in range(80):
         if rng.random() < 0.3:
             continue
         data[i] = rng.standard_normal((int(rng.integers(1, 9)), 3))

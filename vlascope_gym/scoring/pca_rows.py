@@ -10,8 +10,10 @@ the collection is read, and kept here in blocks of :data:`BLOCK_BYTES`, so that
   uses into the one matrix it fits on, and with ``consume=True`` (a one-off fit, which
   reads the collection for itself) drops each block as soon as it is copied, so the
   rows and the matrix coexist for one block at most;
-* each block is its own allocation (larger than glibc's largest mmap threshold, 32 MiB),
-  so a dropped block goes back to the operating system instead of staying in the heap.
+* each block is its own allocation (at full size larger than glibc's largest mmap
+  threshold, 32 MiB), so a dropped block goes back to the operating system instead of
+  staying in the heap; blocks start small and double up to that size, so a small
+  collection does not reserve 64 MiB.
 
 The values are exactly those the fit has always used: float64 aggregates; the head
 columns of the matrix (one-hot type and action features) are passthrough columns of the
@@ -46,6 +48,8 @@ class PcaRows:
         self.counts = np.zeros(n_rollouts, dtype=np.int64)
         self.n_rows = 0
         self._blocks: list[np.ndarray | None] = []
+        self._block_starts: list[int] = []
+        self._capacity = 0
 
     def append(self, i: int, rows: np.ndarray) -> None:
         """Store rollout ``i``'s ``(m, dim)`` rows (rollouts must come in ascending order)."""
@@ -53,43 +57,36 @@ class PcaRows:
         self.starts[i], self.counts[i] = self.n_rows, len(rows)
         done = 0
         while done < len(rows):
-            block, offset = divmod(self.n_rows, self.block_rows)
-            if block == len(self._blocks):
-                self._blocks.append(np.empty((self.block_rows, self.dim)))
-            n = min(len(rows) - done, self.block_rows - offset)
-            self._blocks[block][offset : offset + n] = rows[done : done + n]
+            if self.n_rows == self._capacity:
+                size = min(self.block_rows, max(64, self._capacity))
+                self._blocks.append(np.empty((size, self.dim)))
+                self._block_starts.append(self._capacity)
+                self._capacity += size
+            block, offset = self._blocks[-1], self.n_rows - self._block_starts[-1]
+            n = min(len(rows) - done, len(block) - offset)
+            block[offset : offset + n] = rows[done : done + n]
             done += n
             self.n_rows += n
 
     def trim(self) -> None:
         """Shrink the last block to the rows it holds (the end of the reading pass)."""
-        used = self.n_rows - (len(self._blocks) - 1) * self.block_rows
-        if self._blocks and used < self.block_rows:
-            self._blocks[-1] = self._blocks[-1][:used].copy()
-
-    def rows_of(self, i: int) -> np.ndarray:
-        """Rollout ``i``'s rows, ``(counts[i], dim)`` (a copy)."""
-        return self._take(np.arange(self.starts[i], self.starts[i] + self.counts[i]))
-
-    def _take(self, positions: np.ndarray) -> np.ndarray:
-        out = np.empty((len(positions), self.dim))
-        self._copy_into(out, positions, consume=False)
-        return out
+        if self._blocks and self.n_rows < self._capacity:
+            self._blocks[-1] = self._blocks[-1][: self.n_rows - self._block_starts[-1]].copy()
+            self._capacity = self.n_rows
 
     def _copy_into(self, out: np.ndarray, positions: np.ndarray, consume: bool) -> None:
         """``out[j] = row positions[j]`` block by block (``positions`` ascending)."""
-        block_of = positions // self.block_rows
-        bounds = np.searchsorted(block_of, np.arange(len(self._blocks) + 1))
-        for b in range(len(self._blocks)):
+        bounds = np.searchsorted(positions, [*self._block_starts, self._capacity])
+        for b, start in enumerate(self._block_starts):
             lo, hi = bounds[b], bounds[b + 1]
             if hi > lo:
                 if self._blocks[b] is None:
                     raise ValueError("these PCA rows were consumed by an earlier fit")
-                first = positions[lo] - b * self.block_rows
+                first = positions[lo] - start
                 if positions[hi - 1] - positions[lo] == hi - lo - 1:  # a run: no temporary
                     out[lo:hi] = self._blocks[b][first : first + hi - lo]
                 else:
-                    out[lo:hi] = self._blocks[b][positions[lo:hi] - b * self.block_rows]
+                    out[lo:hi] = self._blocks[b][positions[lo:hi] - start]
             if consume:
                 self._blocks[b] = None
 

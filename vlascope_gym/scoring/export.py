@@ -221,7 +221,6 @@ def export_bundle(
     ``path`` is the old bundle or the new one, so a failed or killed export leaves the old
     one as it was. A ``path`` that is a non-empty directory not holding a bundle is refused.
 
-
     Args:
         metadata: JSON-serialisable extra fields, stored under ``manifest["metadata"]``
             (e.g. where the training data came from).

@@ -162,7 +162,9 @@ def _json_value(v):
     return v
 
 
-def build_manifest(model, metadata: dict | None = None, alarm: dict | None = None) -> dict:
+def build_manifest(
+    model, metadata: dict | None = None, alarm: dict | None = None, agent: dict | None = None
+) -> dict:
     """The manifest of a fitted model's bundle, without the ``files`` entry."""
     from vlascope_gym import __version__ as version
 
@@ -191,6 +193,7 @@ def build_manifest(model, metadata: dict | None = None, alarm: dict | None = Non
         "training_ranges": model.training_ranges_.to_dict(),
         "metadata": dict(metadata or {}),
         **({"alarm": dict(alarm)} if alarm is not None else {}),
+        **({"agent": dict(agent)} if agent is not None else {}),
     }
 
 
@@ -212,7 +215,12 @@ def sha256_of(path: Path) -> str:
 
 
 def export_bundle(
-    model, path: str | Path, *, metadata: dict | None = None, alarm: dict | None = None
+    model,
+    path: str | Path,
+    *,
+    metadata: dict | None = None,
+    alarm: dict | None = None,
+    agent: dict | None = None,
 ) -> Path:
     """Write ``model``'s bundle into directory ``path`` (created if needed) and return it.
 
@@ -226,10 +234,13 @@ def export_bundle(
             (e.g. where the training data came from).
         alarm: the calibrated alarm, stored as ``manifest["alarm"]`` (read by
             ``RiskMonitorWrapper(alarm="conformal")``).
+        agent: the identity of the agent whose rollouts the model was trained on
+            (:func:`vlascope_gym.agents.base.agent_identity`), stored as
+            ``manifest["agent"]``; ``RiskMonitorWrapper`` refuses an agent that differs.
     """
     path = Path(path)
     check_target(path, holds_bundle, "bundle")
-    manifest = build_manifest(model, metadata, alarm)
+    manifest = build_manifest(model, metadata, alarm, agent)
     try:
         json.dumps(manifest)
     except TypeError as err:

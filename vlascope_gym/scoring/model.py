@@ -608,10 +608,15 @@ class VLAScope(BaseEstimator):
         return build_manifest(self)
 
     def export(
-        self, path: str | Path, *, metadata: dict | None = None, alarm: dict | None = None
+        self,
+        path: str | Path,
+        *,
+        metadata: dict | None = None,
+        alarm: dict | None = None,
+        agent: dict | None = None,
     ) -> Path:
         """Write the ONNX bundle (see :func:`vlascope_gym.scoring.export.export_bundle`)."""
         from vlascope_gym.scoring.export import export_bundle
 
         self._check_fitted()
-        return export_bundle(self, path, metadata=metadata, alarm=alarm)
+        return export_bundle(self, path, metadata=metadata, alarm=alarm, agent=agent)

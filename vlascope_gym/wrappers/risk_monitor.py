@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.error import ResetNeeded
 
-from vlascope_gym.agents.base import AgentStep, VLAAgent
+from vlascope_gym.agents.base import AgentStep, VLAAgent, agent_identity, identity_mismatch
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 __all__ = ["ALARM_POLICIES", "ConformalAlarm", "RiskMonitorWrapper", "conformal_alarm"]
@@ -80,17 +80,9 @@ def _load_scorer(scorer: Any) -> Any:
 
 
 def _agent_dims(agent: Any) -> tuple[int | None, int | None]:
-    """``(z0 length, representation length)`` when the agent declares them, else None."""
-    z0_dim = getattr(agent, "z0_dim", None)
-    if z0_dim is None and getattr(agent, "d_model", None) is not None:
-        z0_dim = 2 * int(agent.d_model)
-    d_h = getattr(agent, "d_h", None)
-    if d_h is None and type(agent).__name__ == "OpenVLAAgent":
-        d_h = agent.d_model  # OpenVLA's representation is a final-layer hidden state
-    return (
-        None if z0_dim is None else int(z0_dim),
-        None if d_h is None else int(d_h),
-    )
+    """``(z0 length, representation length)`` as the agent declares them (None: undeclared)."""
+    z0_dim, d_h = getattr(agent, "z0_dim", None), getattr(agent, "d_h", None)
+    return (None if z0_dim is None else int(z0_dim), None if d_h is None else int(d_h))
 
 
 class RiskMonitorWrapper(gym.Wrapper):
@@ -215,6 +207,7 @@ class RiskMonitorWrapper(gym.Wrapper):
         self.scorer = _load_scorer(scorer)
         self.k_min = int(self.scorer.k_min)
         self._check_agent_dims(agent)
+        self._check_agent_identity(agent)
         self.alarm_threshold, self.alarm_steps, self.alarm_config = self._alarm_policy(alarm)
         if on_alarm == "truncate" and self.alarm_threshold is None:
             raise ValueError(
@@ -245,6 +238,21 @@ class RiskMonitorWrapper(gym.Wrapper):
                     f"the bundle was trained on another policy; use a bundle trained on this "
                     f"agent's rollouts (vlascope collect + vlascope train)"
                 )
+
+    def _check_agent_identity(self, agent: Any) -> None:
+        recorded = (getattr(self.scorer, "manifest", None) or {}).get("agent")
+        identity = agent_identity(agent) if agent is not None else None
+        if not isinstance(recorded, dict) or identity is None:
+            return  # an agent or a bundle that declares nothing is not checked
+        problems = identity_mismatch(recorded, identity)
+        if problems:
+            raise ValueError(
+                f"the scorer bundle was trained on another agent than this one (the agent has "
+                f"{'; '.join(problems)}): its embeddings and actions are not what the bundle "
+                f"learned, so its scores would mean nothing. Use the agent the bundle records "
+                f"(manifest.json 'agent': {recorded}), or train a bundle on this agent's "
+                f"rollouts (vlascope collect + vlascope train)"
+            )
 
     def _alarm_policy(self, alarm: Any) -> tuple[float | None, tuple[int, int], dict | None]:
         everywhere = (self.k_min, math.inf)

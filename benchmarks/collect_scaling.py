@@ -7,7 +7,8 @@ tasks, ``--camera-size`` px, ``--max-steps`` actions):
    Ray (1 and 2 actors on a loopback Ray runtime this script starts once, with 2 CPUs), each
    into a fresh store. The wall time of each call includes starting its workers or actors and
    building their envs, as a user's run does; the Ray runtime's own start is reported apart.
-   The four stores are checked to hold the same rollouts (ids, commands, z0).
+   The four stores are checked to hold the same rollouts (ids, commands, z0). Every runner
+   renders with one llvmpipe thread (``LP_NUM_THREADS=1`` unless set).
 2. Ray's overhead per episode, paired: a warm in-process :class:`EpisodeRunner` (the local
    path's episode, written by its recorder) and a warm Ray actor (the same episode, sent back
    through the object store and written by this process) play the same specs in alternating
@@ -32,6 +33,9 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One llvmpipe render thread per episode runner, what each Ray actor (one CPU) and each of a
+# 2-worker pool on 2 cores get, so the paired timings differ by Ray alone.
+os.environ.setdefault("LP_NUM_THREADS", "1")
 
 import ray  # noqa: E402
 

@@ -244,19 +244,30 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# Ray 2.59+ starts `ray start` clusters on this machine with token authentication: every
+# process of the cluster and its clients must say so (the token is ~/.ray/auth_token).
+TOKEN_AUTH = {**os.environ, "RAY_AUTH_MODE": "token"}
+
+
 def start_node(*args: str) -> subprocess.Popen:
     """`ray start ARGS --block` on loopback with 1 CPU, as a child process in its own group."""
     ray_bin = str(Path(sys.executable).with_name("ray"))
     cmd = [ray_bin, "start", *args, "--node-ip-address", "127.0.0.1", "--num-cpus", "1",
            "--block", "--disable-usage-stats"]  # fmt: skip
     return subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        env=TOKEN_AUTH,
     )
 
 
 def alive_nodes(address: str) -> int:
     code = f"import ray; ray.init(address={address!r}); print(sum(n['Alive'] for n in ray.nodes()))"
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=TOKEN_AUTH
+    )
     return int(run.stdout.split()[-1]) if run.returncode == 0 and run.stdout.split() else 0
 
 
@@ -280,7 +291,7 @@ def test_two_nodes_on_loopback_and_a_node_that_leaves(reference, tmp_path):
                "--ray", address, "--workers", "2"]  # fmt: skip
         log = tmp_path / "progress.txt"
         with open(log, "w") as err:
-            driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+            driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=TOKEN_AUTH)
         try:
             wait_for_a_rollout(driver, log)
             kill_tree(nodes.pop())  # the second node leaves

@@ -148,8 +148,10 @@ def _connect(address: str, workers: int) -> bool:
         ray.init(address=address, **_QUIET)
     except (ConnectionError, RuntimeError) as err:
         raise ValueError(
-            f"no Ray cluster answers at {address!r} ({err}); start one with "
-            "`ray start --head --port 6379` on the head machine, or pass --ray local"
+            f"no Ray cluster answers at {address!r} ({_first_line(err)}); start one with "
+            "`ray start --head --port 6379` on the head machine, or pass --ray local; a "
+            "cluster with token authentication also needs RAY_AUTH_MODE=token and its token "
+            "here (~/.ray/auth_token or RAY_AUTH_TOKEN; `ray get-auth-token` prints it)"
         ) from None
     return True
 

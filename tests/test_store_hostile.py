@@ -197,28 +197,33 @@ def test_data_from_outside_the_file_is_refused(store, tmp_path, capsys, kind, na
 
 
 def test_external_storage_on_a_fifo_is_refused_without_reading_it(store, tmp_path):
-    import threading
-
-    from vlascope_gym.data.manifest import load_manifest
-    from vlascope_gym.data.rollout_file import read_rollout
+    import subprocess
+    import sys
 
     fifo = tmp_path / "fifo"
     os.mkfifo(fifo)
     victim = first_shifted_file(store)
     _replace(victim, "representations", external_storage(fifo))
-    result = []
-
-    def read():
-        try:
-            read_rollout(victim, load_manifest(store))
-        except InvalidRolloutFile as err:
-            result.append(err)
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    reader.join(20)
-    assert not reader.is_alive(), "reading the rollout blocked on the FIFO"
-    assert "external file" in str(result[0])
+    # In a child process: a read that blocks on the FIFO holds h5py's global lock, which
+    # would hang this process too; the timeout kills the child instead.
+    code = (
+        "import sys\n"
+        "from vlascope_gym.data import InvalidRolloutFile\n"
+        "from vlascope_gym.data.manifest import load_manifest\n"
+        "from vlascope_gym.data.rollout_file import read_rollout\n"
+        "try:\n"
+        "    read_rollout(sys.argv[1], load_manifest(sys.argv[2]))\n"
+        "except InvalidRolloutFile as err:\n"
+        "    print(err)\n"
+    )
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", code, str(victim), str(store)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        pytest.fail("reading the rollout blocked on the FIFO")
+    assert "keeps its data in an external file" in done.stdout, done.stderr
 
 
 def test_an_edited_array_fails_its_checksum(store):

@@ -2,8 +2,8 @@
 
 A bundle (``vlascope train --out``) and a report folder (``vlascope evaluate --out``) are
 sets of files that only make sense together. :func:`replace_directory` builds the new
-set in a temporary sibling directory (``.NAME.tmp-PID-XXXX``) and then swaps the two
-directories with one ``renameat2(RENAME_EXCHANGE)`` system call, so a crash or a
+set in a temporary sibling directory (``.NAME.tmp-PID-XXXX``), fsyncs it, and then swaps
+the two directories with one ``renameat2(RENAME_EXCHANGE)`` system call, so a crash or a
 ``kill -9`` at any point leaves either the complete old directory or the complete new one,
 never a mix. Where the exchange is not available (not Linux, or a file system without it)
 the old directory is first renamed aside and the new one renamed in: two renames, with an
@@ -47,6 +47,25 @@ def _exchange(a: Path, b: Path) -> bool:
     if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
         return False
     raise OSError(err, f"cannot swap {a} and {b}: {os.strerror(err)}")
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_tree(root: Path) -> None:
+    for directory, _, names in os.walk(root):
+        for name in names:
+            fd = os.open(os.path.join(directory, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        _fsync_dir(Path(directory))
 
 
 def _alive(pid: int) -> bool:
@@ -127,14 +146,15 @@ def replace_directory(
                     copy = shutil.copytree if entry.is_dir() else shutil.copy2
                     copy(entry, tmp / entry.name)
         os.chmod(tmp, 0o755)  # mkdtemp's 0o700 would make the result private
+        _fsync_tree(tmp)  # the contents reach the disk before the name points at them
         if not target.exists():
             os.rename(tmp, target)  # atomic; fails if another process created it meanwhile
-            return target
-        if not _exchange(tmp, target):
+        elif not _exchange(tmp, target):
             old = tmp.with_name(tmp.name.replace(".tmp-", ".old-", 1))
             os.rename(target, old)
             os.rename(tmp, target)
             shutil.rmtree(old, ignore_errors=True)
+        _fsync_dir(target.parent)  # and the rename itself survives a power loss
     finally:
         shutil.rmtree(tmp, ignore_errors=True)  # the old contents after an exchange
     return target

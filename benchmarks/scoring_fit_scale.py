@@ -56,7 +56,9 @@ after-imports baseline (about 185 MiB), per stage; "before" is the fit of commit
                                     one variance temporary (86)
 
 The whole fit peaked at 1,638 MiB before (373 s at load average 5-7.5) and 642 MiB after
-(1,157 s at load average 22: the seconds here measure the machine's other tenants).
+(1,157 s at load average 22: the seconds here measure the machine's other tenants); after,
+with float32 input 665 MiB (193 s CPU), from a float16 store (``--store``) 635 MiB (150 s
+CPU).
 """
 
 from __future__ import annotations

@@ -226,6 +226,20 @@ def test_perception_rejects_the_wrong_image():
         Perception(SIZE).perceive(np.zeros((64, 64, 3), np.uint8), np.zeros(8))
 
 
+def test_a_red_blob_above_a_fitted_cameras_horizon_is_no_box():
+    """A camera fitted badly enough to look over the table sees red above its horizon; the
+    box finder used to crash there (its reach came out NaN and kept no blob)."""
+    from vlascope_gym.agents.scripted.camera import PinholeCamera
+
+    level = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # looks along +y
+    camera = PinholeCamera(SIZE, pos=[0.0, -1.0, 1.2], rotation=level)
+    red = np.zeros((SIZE, SIZE), bool)
+    red[10:30, 50:80] = True  # the upper half: rays that never come down to the table
+    nothing = np.zeros_like(red)
+    box, rings, outline = Perception(SIZE, camera)._find_red(red, nothing, nothing)
+    assert box is None and not rings.any() and not outline.any()
+
+
 # -------------------------------------------------------------------- reading the task
 @pytest.mark.parametrize(
     "task_id, relation, refs",

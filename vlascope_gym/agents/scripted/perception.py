@@ -324,15 +324,10 @@ class Perception:
         # The box is the largest such blob and whatever red lies within a box's length of it.
         rows, cols = box_pixels[0]
         anchor = np.array([cols.mean(), rows.mean()])
-        reach = (
-            0.6
-            * self.camera.focal
-            * 0.1
-            / max(
-                self.camera.distance([self.camera.back_project(anchor + 0.5, prior.BOX_TOP)[0]])[0],
-                1e-3,
-            )
-        )
+        top = self.camera.back_project(anchor + 0.5, prior.BOX_TOP)[0]
+        if not np.all(np.isfinite(top)):
+            return None, rings, outline  # above a badly fitted camera's horizon: no box there
+        reach = 0.6 * self.camera.focal * 0.1 / max(self.camera.distance([top])[0], 1e-3)
         keep = [
             (r, c)
             for r, c in box_pixels

@@ -92,6 +92,8 @@ def test_render_context_is_sized_for_the_frame(pair):
     assert (con.offWidth, con.offHeight) == (SIZE, SIZE)
     assert con.offSamples == 0
     assert con.shadowSize == shadow_size(SIZE) < 4096
+    fast, full = (pair[q].unwrapped.sim.model._model for q in ("fast", "full"))
+    assert not fast.mat_reflectance.any() and full.mat_reflectance.any()  # no mirror pass
     frame = pair["fast"].unwrapped.render_camera("agentview", 2 * SIZE)  # larger still works
     assert frame.shape == (2 * SIZE, 2 * SIZE, 3)
 

@@ -47,10 +47,15 @@ def shadow_size(frame_size: int) -> int:
 
 
 def render_settings_xml(xml: str, frame_size: int, visual_quality: str = "full") -> str:
-    """The MJCF document with offscreen rendering sized for ``frame_size`` px frames; with
-    ``visual_quality="fast"`` boxes are also drawn as 2 triangles a face instead of 32
+    """The MJCF document with offscreen rendering sized for ``frame_size`` px frames.
+
+    With ``visual_quality="fast"`` also: boxes drawn as 2 triangles a face instead of 32
     (``numquads``: the subdivision only refines per-vertex lighting, invisible on flat faces
-    lit by directional lights, and the scene's 118 boxes cost a third of a frame)."""
+    lit by directional lights, and the scene's 118 boxes cost a third of a frame), and no
+    reflections (MuJoCo draws the whole scene a second time, mirrored, for a reflective plane:
+    robosuite's floor, reflectance 0.01, out of the agentview camera's sight behind the table;
+    measured: 40 % of a fast frame, 0.013 grey levels of difference).
+    """
     root = ET.fromstring(xml)
     visual = root.find("visual")
     if visual is None:
@@ -65,6 +70,9 @@ def render_settings_xml(xml: str, frame_size: int, visual_quality: str = "full")
     quality.set("shadowsize", str(shadow_size(frame_size)))
     if visual_quality == "fast":
         quality.set("numquads", "1")
+        for material in root.iter("material"):
+            if material.get("reflectance") not in (None, "0"):
+                material.set("reflectance", "0")
     glob.set("offwidth", str(int(frame_size)))
     glob.set("offheight", str(int(frame_size)))
     return ET.tostring(root, encoding="unicode")

@@ -2,9 +2,10 @@
 ``visual_quality="fast"`` (the default: low-poly visual meshes) against ``"full"``.
 
 Each configuration is one env (task ``--task``) stepped with zero actions from a fixed initial
-state: ``--steps`` steps per run, ``--repeats`` runs, configurations interleaved run by run so
-that a busy machine slows them alike. Reported: the median steps/s of each and its ratio to
-the rendering-off configuration with distractors (the baseline, measured in the same run).
+state: ``--repeats`` runs of ``--steps`` steps, the configurations interleaved step by step
+(one step of each in turn), so that a busy machine's load, which drifts by the second, slows
+them alike. Reported: the median time of a step of each (over all its steps) and its ratio
+to the rendering-off configuration with distractors (the baseline, measured in the same run).
 The distractor rows give the cost of keeping robosuite's six objects parked in the model; the
 last lines give the issue's two ratios: the fast 256 px step over the rendering-off step, and
 the full 256 px step over the fast one.
@@ -37,13 +38,15 @@ CONFIGS = {
 BASELINE = "rendering off"
 
 
-def _run(env, steps: int) -> float:
-    env.reset(seed=0, options={"init_state_id": 0})
+def _run(envs: dict, steps: int, times: dict[str, list[float]]) -> None:
+    for env in envs.values():
+        env.reset(seed=0, options={"init_state_id": 0})
     action = np.zeros(7)
-    start = time.perf_counter()
     for _ in range(steps):
-        env.step(action)
-    return steps / (time.perf_counter() - start)
+        for name, env in envs.items():
+            start = time.perf_counter()
+            env.step(action)
+            times[name].append(time.perf_counter() - start)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,20 +63,21 @@ def main(argv: list[str] | None = None) -> int:
         name: gym.make("vlascope/LiberoSpatial-v0", task_id=args.task, max_steps=10**6, **kw)
         for name, kw in CONFIGS.items()
     }
-    rates: dict[str, list[float]] = {name: [] for name in CONFIGS}
+    times: dict[str, list[float]] = {name: [] for name in CONFIGS}
     for _ in tqdm(range(args.repeats), desc="runs", unit="run"):
-        for name, env in envs.items():
-            rates[name].append(_run(env, args.steps))
+        _run(envs, args.steps, times)
+    rates = {name: [1 / t for t in ts] for name, ts in times.items()}
     for env in envs.values():
         env.close()
 
     base = statistics.median(rates[BASELINE])
     rows = []
-    print(f"\n| configuration | steps/s (median of {args.repeats}) | ms/step | ratio to baseline |")
+    n = args.repeats * args.steps
+    print(f"\n| configuration | steps/s (median of {n} steps) | ms/step | ratio to baseline |")
     print("|---|---:|---:|---:|")
     for name in CONFIGS:
         median = statistics.median(rates[name])
-        rows.append({"config": name, "steps_per_s": median, "runs": rates[name]})
+        rows.append({"config": name, "steps_per_s": median, "step_rates": rates[name]})
         print(f"| {name} | {median:.1f} | {1000 / median:.1f} | {median / base:.2f} |")
     ms = {name: 1000 / statistics.median(rates[name]) for name in CONFIGS}
     fast_over_off = ms["256 px, fast"] / ms[BASELINE]

@@ -156,3 +156,32 @@ def test_blockwise_variance_is_bit_identical():
         sw = FastStandardScaler().fit(X, sample_weight=w)
         mean = (w @ X) / w.sum()
         np.testing.assert_array_equal(sw.var_, (w @ (X - mean) ** 2) / w.sum())
+
+
+def test_current_step_rows_are_kept_in_the_representations_dtype(rollouts):
+    aggs = (Aggregation("cumulative"), Aggregation("current"))
+    prep = PreparedRollouts.build(rollouts, k_min=10, aggregations=aggs, n_pca_prefixes=8)
+    assert prep.subset(aggs[0]).dtype == np.float64
+    assert prep.subset(aggs[1]).dtype == rollouts[0].representations.dtype
+    ood = [i for i, r in enumerate(rollouts) if r.is_ood and r.T > 10]
+    r = rollouts[ood[1]]
+    steps = pca_prefixes(r.T, 10, 8)
+    expected = r.representations[steps - 1].astype(np.float64)
+    np.testing.assert_array_equal(prep.subset(aggs[1]).matrix(ood[1:2], head=0), expected)
+    fitted = VLAScope(n_components=8, aggregation="current").fit_prepared(
+        prep, np.arange(len(prep))
+    )
+    wide = PcaRows(len(rollouts), SET["d_h"])  # the same rows stored in float64
+    for i in ood:
+        wide.append(i, prep.subset(aggs[1]).matrix([i], head=0))
+    prep.subsets[aggs[1]] = wide
+    again = VLAScope(n_components=8, aggregation="current").fit_prepared(prep, np.arange(len(prep)))
+    np.testing.assert_array_equal(fitted.risk_params_.coef, again.risk_params_.coef)
+
+
+def test_a_row_the_narrow_dtype_cannot_hold_widens_the_store():
+    store = PcaRows(2, 2, dtype=np.float16)
+    store.append(0, np.array([[0.5, 1.0]]))
+    store.append(1, np.array([[0.1, 2.0]]))  # 0.1 is not a float16
+    assert store.dtype == np.float64
+    np.testing.assert_array_equal(store.matrix([0, 1], head=0), [[0.5, 1.0], [0.1, 2.0]])

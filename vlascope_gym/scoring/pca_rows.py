@@ -15,6 +15,11 @@ the collection is read, and kept here in blocks of :data:`BLOCK_BYTES`, so that
   staying in the heap; blocks start small and double up to that size, so a small
   collection does not reserve 64 MiB.
 
+Rows are stored in ``dtype``: float64 for the aggregates that are means (formed in
+float64), the representations' own dtype for ``aggregation = "current"``, whose rows are
+single steps and so exact in it (float16 from a store: a quarter of the memory). A row
+that ``dtype`` cannot hold exactly widens the whole store to float64 once.
+
 The values are exactly those the fit has always used: float64 aggregates; the head
 columns of the matrix (one-hot type and action features) are passthrough columns of the
 fitted ``ColumnTransformer``, which learns nothing from them, so they are left zero.
@@ -25,11 +30,11 @@ from __future__ import annotations
 import numpy as np
 
 BLOCK_BYTES = 64 << 20
-"""Size of one storage block (rows of one block are contiguous float64)."""
+"""Size of one full storage block (the rows of one block are contiguous)."""
 
 
 class PcaRows:
-    """Per-rollout blocks of ``d``-dimensional float64 rows, appended in rollout order.
+    """Per-rollout blocks of ``d``-dimensional rows, appended in rollout order.
 
     Example:
         >>> import numpy as np
@@ -41,9 +46,12 @@ class PcaRows:
         [[0.0, 1.0, 1.0], [0.0, 1.0, 1.0], [0.0, 5.0, 5.0]]
     """
 
-    def __init__(self, n_rollouts: int, dim: int, block_bytes: int = BLOCK_BYTES) -> None:
+    def __init__(
+        self, n_rollouts: int, dim: int, block_bytes: int = BLOCK_BYTES, dtype=np.float64
+    ) -> None:
         self.dim = int(dim)
-        self.block_rows = max(1, int(block_bytes) // (8 * self.dim))
+        self.dtype = np.dtype(dtype)
+        self.block_rows = max(1, int(block_bytes) // (self.dtype.itemsize * self.dim))
         self.starts = np.zeros(n_rollouts, dtype=np.int64)
         self.counts = np.zeros(n_rollouts, dtype=np.int64)
         self.n_rows = 0
@@ -53,13 +61,15 @@ class PcaRows:
 
     def append(self, i: int, rows: np.ndarray) -> None:
         """Store rollout ``i``'s ``(m, dim)`` rows (rollouts must come in ascending order)."""
-        rows = np.asarray(rows, dtype=np.float64)
+        rows = np.asarray(rows)
+        if self.dtype != np.float64 and not np.array_equal(rows.astype(self.dtype), rows):
+            self._widen()
         self.starts[i], self.counts[i] = self.n_rows, len(rows)
         done = 0
         while done < len(rows):
             if self.n_rows == self._capacity:
                 size = min(self.block_rows, max(64, self._capacity))
-                self._blocks.append(np.empty((size, self.dim)))
+                self._blocks.append(np.empty((size, self.dim), dtype=self.dtype))
                 self._block_starts.append(self._capacity)
                 self._capacity += size
             block, offset = self._blocks[-1], self.n_rows - self._block_starts[-1]
@@ -67,6 +77,10 @@ class PcaRows:
             block[offset : offset + n] = rows[done : done + n]
             done += n
             self.n_rows += n
+
+    def _widen(self) -> None:
+        self.dtype = np.dtype(np.float64)
+        self._blocks = [b.astype(np.float64) for b in self._blocks]
 
     def trim(self) -> None:
         """Shrink the last block to the rows it holds (the end of the reading pass)."""

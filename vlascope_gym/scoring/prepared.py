@@ -161,7 +161,14 @@ class PreparedRollouts:
                     )
                 z0 = np.empty((len(seq), r.z0.shape[0]), dtype=np.float32)
                 d_h = r.representations.shape[1]
-                subsets = {a: PcaRows(len(seq), d_h) for a in aggregations}
+                # "current" rows are single steps: exact in the representations' dtype
+                narrow = r.representations.dtype
+                if not (np.issubdtype(narrow, np.floating) and narrow.itemsize < 8):
+                    narrow = np.float64
+                subsets = {
+                    a: PcaRows(len(seq), d_h, dtype=narrow if a.kind == "current" else np.float64)
+                    for a in aggregations
+                }
             _check_rollout(r, z0.shape[1], d_h)
             if not np.can_cast(r.z0.dtype, z0.dtype):  # once: float32 cannot hold it exactly
                 wide = np.empty(z0.shape)

@@ -9,11 +9,13 @@ tasks, ``--camera-size`` px, ``--max-steps`` actions):
    building their envs, as a user's run does; the Ray runtime's own start is reported apart.
    The four stores are checked to hold the same rollouts (ids, commands, z0). Every runner
    renders with one llvmpipe thread (``LP_NUM_THREADS=1`` unless set).
-2. Ray's overhead per episode, paired: a warm in-process :class:`EpisodeRunner` (the local
-   path's episode, written by its recorder) and a warm Ray actor (the same episode, sent back
+2. Ray's overhead per episode: a warm in-process :class:`EpisodeRunner` (the local path's
+   episode, written by its recorder) and a warm Ray actor (the same episode, sent back
    through the object store and written by this process) play the same specs in alternating
-   order, one at a time; the overhead is the median of the paired differences over the
-   median local episode (target: under 5 %).
+   order, one at a time. Ray's cost is the round trip of ``actor.run`` minus the episode's
+   time inside the actor (dispatch, serialisation, the object store, deserialisation), over
+   the median local episode (target: under 5 %); the median paired wall difference is
+   printed too (on a loaded machine it is mostly the episodes' own noise).
 
     python benchmarks/collect_scaling.py [--tasks 0,1] [--episodes-per-task 3]
         [--camera-size 64] [--max-steps 60] [--paired 8] [--json F]
@@ -105,36 +107,45 @@ def paired_overhead(protocol, settings: dict, root: Path, n: int) -> dict:
     local.run(warm)
     ray.get(actor.run.remote(warm))
 
-    def on_ray(spec) -> float:
+    in_actor = []
+
+    def on_ray(spec) -> tuple[float, float]:
         t0 = time.perf_counter()
-        _, rollout, frames = ray.get(actor.run.remote(spec))
+        _, rollout, frames, seconds = ray.get(actor.run.remote(spec))
+        elapsed = time.perf_counter() - t0  # the local runner's time includes its write
+        in_actor.append(seconds)
         store.write(rollout, frames=frames)
-        return time.perf_counter() - t0
+        return elapsed, time.perf_counter() - t0
 
     def in_process(spec) -> float:
         t0 = time.perf_counter()
         local.run(spec)
         return time.perf_counter() - t0
 
-    local_s, ray_s = [], []
+    local_s, ray_s, round_trips = [], [], []
     timed = [s for s in specs if s.task_id == warm.task_id][1 : n + 1]
     for i, spec in enumerate(timed):
         if i % 2:
-            ray_s.append(on_ray(spec))
+            trip, whole = on_ray(spec)
             local_s.append(in_process(spec))
         else:
             local_s.append(in_process(spec))
-            ray_s.append(on_ray(spec))
+            trip, whole = on_ray(spec)
+        round_trips.append(trip)
+        ray_s.append(whole)
     local.close()
     ray.kill(actor)
     diffs = [r - c for r, c in zip(ray_s, local_s, strict=True)]
+    ray_cost = [t - a for t, a in zip(round_trips, in_actor, strict=True)]
     base = statistics.median(local_s)
     return {
         "episodes": len(timed),
         "local_episode_s": round(base, 3),
         "ray_episode_s": round(statistics.median(ray_s), 3),
-        "overhead_s": round(statistics.median(diffs), 4),
-        "overhead": round(statistics.median(diffs) / base, 4),
+        "overhead_s": round(statistics.median(ray_cost), 4),
+        "overhead": round(statistics.median(ray_cost) / base, 4),
+        "paired_difference_s": round(statistics.median(diffs), 4),
+        "paired_difference": round(statistics.median(diffs) / base, 4),
     }
 
 
@@ -181,11 +192,15 @@ def main() -> None:
         print(f"| {r['run']} | {r['episodes']} | {r['wall_s']} | {r['rollouts_per_hour']} |")
     verdict = "under" if paired["overhead"] < TARGET_OVERHEAD else "OVER"
     print(
-        f"\nRay overhead per warm episode: {paired['overhead_s'] * 1000:.1f} ms of "
-        f"{paired['local_episode_s']:.2f} s = {100 * paired['overhead']:.2f} % "
-        f"({verdict} the {100 * TARGET_OVERHEAD:.0f} % target; median of {paired['episodes']} "
-        f"paired episodes); Ray runtime start {ray_start:.1f} s; load average before "
-        f"{load_before[0]:.1f}, after {os.getloadavg()[0]:.1f}"
+        f"\nRay overhead per warm episode (round trip minus the episode's time in the actor: "
+        f"dispatch, the rollout through the object store): {paired['overhead_s'] * 1000:.1f} ms "
+        f"of a {paired['local_episode_s']:.2f} s local episode = {100 * paired['overhead']:.2f} "
+        f"% ({verdict} the {100 * TARGET_OVERHEAD:.0f} % target; median of "
+        f"{paired['episodes']}); paired wall difference, Ray episode and write minus local "
+        f"episode: {paired['paired_difference_s'] * 1000:.0f} ms "
+        f"({100 * paired['paired_difference']:.1f} %, the machine's noise included); Ray "
+        f"runtime start {ray_start:.1f} s; load average before {load_before[0]:.1f}, after "
+        f"{os.getloadavg()[0]:.1f}"
     )
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))

@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import time
 import warnings
 from collections import deque
 from collections.abc import Callable
@@ -115,10 +116,12 @@ class CollectActor:
     def ready(self) -> int:
         return os.getpid()
 
-    def run(self, spec) -> tuple[EpisodeResult, Any, list[bytes] | None]:
+    def run(self, spec) -> tuple[EpisodeResult, Any, list[bytes] | None, float]:
+        """The episode's result, rollout and JPEG frames, and the seconds it took here."""
+        start = time.perf_counter()
         episode = self.worker.run(spec, self.outbox)
         rollout, frames = self.outbox.take()
-        return episode, rollout, frames
+        return episode, rollout, frames, time.perf_counter() - start
 
 
 _QUIET = {"log_to_driver": False, "logging_level": logging.WARNING}
@@ -126,15 +129,25 @@ _QUIET = {"log_to_driver": False, "logging_level": logging.WARNING}
 
 def init_local(num_cpus: int) -> None:
     """Start a Ray runtime on this machine alone, on loopback, with ``num_cpus`` CPUs and no
-    dashboard (what ``--ray local`` does; ``ray.shutdown()`` ends it)."""
-    ray.init(
-        address="local",
-        num_cpus=num_cpus,
-        include_dashboard=False,
-        object_store_memory=_LOCAL_OBJECT_STORE,
-        _node_ip_address="127.0.0.1",
-        **_QUIET,
-    )
+    dashboard (what ``--ray local`` does; ``ray.shutdown()`` ends it). Its workers run at
+    this process's priority, as the local pool's do: Ray's default, nice 15, would give the
+    actors a fraction of a machine shared with other work (``RAY_worker_niceness`` set in
+    the environment wins)."""
+    default = "RAY_worker_niceness" not in os.environ
+    if default:
+        os.environ["RAY_worker_niceness"] = "0"  # read by the raylet that ray.init starts
+    try:
+        ray.init(
+            address="local",
+            num_cpus=num_cpus,
+            include_dashboard=False,
+            object_store_memory=_LOCAL_OBJECT_STORE,
+            _node_ip_address="127.0.0.1",
+            **_QUIET,
+        )
+    finally:
+        if default:
+            del os.environ["RAY_worker_niceness"]
 
 
 def _connect(address: str, workers: int) -> bool:
@@ -264,7 +277,7 @@ class _Dispatcher:
                         raise RuntimeError(f"no Ray actor could start: {_first_line(err)}") from err
                     continue
                 if spec is not None:
-                    episode, rollout, frames = value
+                    episode, rollout, frames, _ = value
                     self.store.write(rollout, frames=frames)
                     self.record([episode])
                 self._dispatch(actor)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -341,8 +342,9 @@ def plot_risk_curves(records: list[dict], path: Path, alarm: dict | None) -> Non
         names = "; ".join(
             f"{_label(r)} ({'success' if r['success'] else 'failure'})" for r in gated
         )
-        title += (
-            f"\nnot admitted by the OOD gate (no risk score, not a success prediction): {names}"
+        title += "\n" + textwrap.fill(
+            f"not admitted by the OOD gate (no risk score, not a success prediction): {names}",
+            width=60 * len(axes) + 50,  # the figure's width in characters of this font size
         )
     fig.suptitle(title, fontsize=9)
     fig.savefig(path, dpi=120)

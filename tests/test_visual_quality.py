@@ -16,7 +16,7 @@ import trimesh
 import vlascope_gym  # noqa: F401
 from vlascope_gym.envs import RobosuiteGymEnv
 from vlascope_gym.envs.meshes import MIN_FACES, simplified_mesh, target_faces
-from vlascope_gym.envs.rendering import set_gl_threads, shadow_size
+from vlascope_gym.envs.rendering import OFFSCREEN_SAMPLES, set_gl_threads, shadow_size
 
 ENV_ID = "vlascope/LiberoSpatial-v0"
 SIZE = 128
@@ -90,7 +90,9 @@ def test_first_frames_look_the_same(pair):
 def test_render_context_is_sized_for_the_frame(pair):
     con = pair["fast"].unwrapped.sim._render_context_offscreen.con
     assert (con.offWidth, con.offHeight) == (SIZE, SIZE)
-    assert con.offSamples == 0
+    # robosuite's 4x multisampling stays: without it the scripted agent saw the stove's glass
+    # as a bowl (tests/test_scripted_agent.py::test_perceives_every_task_in_distribution)
+    assert con.offSamples == OFFSCREEN_SAMPLES == 4
     assert con.shadowSize == shadow_size(SIZE) < 4096
     fast, full = (pair[q].unwrapped.sim.model._model for q in ("fast", "full"))
     assert not fast.mat_reflectance.any() and full.mat_reflectance.any()  # no mirror pass

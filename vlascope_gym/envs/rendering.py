@@ -5,8 +5,8 @@ model (``model.vis``) when a render context is created, and robosuite creates th
 while it builds the env; settings changed later only take effect in a new context. So
 :func:`render_settings_xml` writes them into the MJCF document, before the model is compiled:
 an offscreen buffer of the frame's size (MuJoCo's default is 640 x 480; robosuite enlarges it
-if a bigger frame is ever asked for), no multisampling, and a shadow map a few times the
-frame's side instead of 4096 x 4096.
+if a bigger frame is ever asked for), robosuite's 4x multisampling kept, and a shadow map a few
+times the frame's side instead of 4096 x 4096.
 
 The GL backend is MuJoCo's ``MUJOCO_GL`` (``egl`` unless the caller set it, see
 ``vlascope_gym/__init__.py``); without a GPU, EGL is Mesa's llvmpipe, which rasterises on
@@ -32,9 +32,12 @@ __all__ = [
     "shadow_size",
 ]
 
-OFFSCREEN_SAMPLES = 0
-"""Multisamples of the offscreen buffer. In software, resolving robosuite's default 4x
-multisampled buffer costs about as much as drawing the low-poly scene."""
+OFFSCREEN_SAMPLES = 4
+"""Multisamples of the offscreen buffer: robosuite's 4x, which every stored frame and the
+built-in bundle's training data were drawn with. Without it the frames are aliased enough to
+change what the agents perceive (the scripted agent found the stove's glass as an extra bowl
+in 14 of 60 in-distribution first frames at 128 and 256 px, 0 of 60 with it), for about a
+fifth of a fast step."""
 
 
 def shadow_size(frame_size: int) -> int:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -53,16 +54,21 @@ class TrainingRanges:
     z0_max: float
     source: str = "measured on the training rollouts"
 
-    @property
+    # Cached: the session checks every step against them (recomputing cost 20 us a step).
+    @cached_property
     def command_limits(self) -> np.ndarray:
         lo, hi = np.abs(self.command_min), np.abs(self.command_max)
         return BOUND_FACTOR * np.maximum(lo, hi)
 
-    @property
+    @cached_property
+    def _command_limits(self) -> tuple[float, ...]:
+        return tuple(self.command_limits.tolist())  # Python floats: 7 fast comparisons
+
+    @cached_property
     def representation_limit(self) -> float:
         return BOUND_FACTOR * max(abs(self.representation_min), abs(self.representation_max))
 
-    @property
+    @cached_property
     def z0_limit(self) -> float:
         return BOUND_FACTOR * max(abs(self.z0_min), abs(self.z0_max))
 
@@ -140,7 +146,7 @@ class TrainingRanges:
         )
 
     def check_command(self, c: list[float]) -> None:
-        limits = self.command_limits
+        limits = self._command_limits
         for j, x in enumerate(c):
             if abs(x) > limits[j]:
                 lo, hi = self.command_min[j], self.command_max[j]

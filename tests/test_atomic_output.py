@@ -18,7 +18,7 @@ import time
 import pytest
 from store_builders import N_COMPONENTS, run_cli, small_rollouts, write_store
 
-from vlascope_gym import atomic_dir, evaluate
+from vlascope_gym import atomic
 from vlascope_gym.scoring import VLAScope, load, make_synthetic_rollouts
 
 SYNTH = dict(n_tasks=3, n_id=4, n_ood=4, d_model=4, d_h=16, budget=40, seed=0)
@@ -62,8 +62,8 @@ def test_an_interruption_at_any_rename_leaves_the_old_or_the_new_bundle(
 
     monkeypatch.setattr(os, "replace", interrupted(os.replace))
     monkeypatch.setattr(os, "rename", interrupted(os.rename))
-    if hasattr(atomic_dir, "_exchange"):
-        monkeypatch.setattr(atomic_dir, "_exchange", interrupted(atomic_dir._exchange))
+    if hasattr(atomic, "_exchange"):
+        monkeypatch.setattr(atomic, "_exchange", interrupted(atomic._exchange))
     try:
         other.export(out, metadata={"version": 2})
     except Killed:
@@ -165,7 +165,7 @@ def test_a_full_disk_leaves_the_old_report_and_bundle_and_says_so_in_one_line(
     (report / "header.md").write_text("how the data was collected")
     before = {p.name: p.read_bytes() for p in report.iterdir()}
 
-    monkeypatch.setattr(evaluate, "write_text", full_disk_after(2, evaluate.write_text))
+    monkeypatch.setattr(atomic, "atomic_write_text", full_disk_after(2, atomic.atomic_write_text))
     rc, _, err = run_cli(["evaluate", str(store), "--out", str(report), *args], capsys)
     assert rc == 2
     errors = [line for line in err.splitlines() if line.startswith("vlascope evaluate: error")]

@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
+from vlascope_gym.atomic import is_partial, partial_name
 from vlascope_gym.data import (
     MANIFEST_NAME,
     InvalidRolloutFile,
@@ -27,7 +28,6 @@ from vlascope_gym.data import (
     remove_partial_files,
 )
 from vlascope_gym.data import dataset as dataset_module
-from vlascope_gym.data.atomic import is_partial, partial_name
 from vlascope_gym.scoring import Rollout
 
 D_Z0, D_H = 12, 20

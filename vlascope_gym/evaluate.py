@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
 from vlascope_gym import store_commands
@@ -52,15 +50,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     baseline_harness.add_arguments(parser)
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a reader never sees half a report)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
 def holds_report(path: Path) -> bool:
     """Whether directory ``path`` holds a report of this command (to be replaced)."""
     return (path / "report.json").is_file() or (path / "report.md").is_file()
@@ -69,11 +58,13 @@ def holds_report(path: Path) -> bool:
 def write_report(out: Path, ev, header: str = "") -> None:
     """Write the report files of an :class:`~vlascope_gym.report.evaluation.Evaluation`.
 
-    The folder is written as a whole (:func:`vlascope_gym.atomic_dir.replace_directory`):
+    The folder is written as a whole (:func:`vlascope_gym.atomic.replace_directory`):
     it is the old report or the new one at every instant, never a mix.
     """
-    from vlascope_gym.atomic_dir import replace_directory
+    from vlascope_gym import atomic
     from vlascope_gym.report import plots, tables
+
+    write_text = atomic.atomic_write_text
 
     def write(tmp: Path) -> None:
         figures = plots.write_figures(ev.results, ev.method.predictions, ev.method.k_min, tmp)
@@ -94,11 +85,11 @@ def write_report(out: Path, ev, header: str = "") -> None:
     def keep(p: Path) -> bool:
         return p.name not in fixed and f"]({p.name})" not in old_md
 
-    replace_directory(out, write, is_ours=holds_report, what="report", keep=keep)
+    atomic.replace_directory(out, write, is_ours=holds_report, what="report", keep=keep)
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlascope_gym.atomic_dir import check_target
+    from vlascope_gym.atomic import check_target
     from vlascope_gym.report import evaluation, tables
     from vlascope_gym.store_input import InputError
 

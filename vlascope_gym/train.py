@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     from vlascope_gym import scoring
-    from vlascope_gym.atomic_dir import check_target
+    from vlascope_gym.atomic import check_target
     from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
     from vlascope_gym.scoring.export import holds_bundle
     from vlascope_gym.store_input import InputError

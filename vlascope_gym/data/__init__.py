@@ -9,7 +9,7 @@ see :mod:`vlascope_gym.data.rollout_file` for the file layout. Files appear atom
 leaves only complete rollouts under ``*.h5`` names.
 """
 
-from vlascope_gym.data.atomic import remove_partial_files
+from vlascope_gym.atomic import remove_partial_files
 from vlascope_gym.data.dataset import RolloutDataset, list_rollout_ids
 from vlascope_gym.data.errors import (
     InvalidRolloutFile,

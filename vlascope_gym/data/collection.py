@@ -342,7 +342,7 @@ def collect(
     """
     from tqdm.auto import tqdm
 
-    from vlascope_gym.data.atomic import remove_partial_files
+    from vlascope_gym.atomic import remove_partial_files
     from vlascope_gym.data.dataset import list_rollout_ids
     from vlascope_gym.data.store_lock import CollectLock
     from vlascope_gym.data.writer import RolloutWriter

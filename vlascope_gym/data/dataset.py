@@ -11,7 +11,7 @@ from typing import Any, overload
 import numpy as np
 from tqdm.auto import tqdm
 
-from vlascope_gym.data.atomic import is_partial
+from vlascope_gym.atomic import is_partial
 from vlascope_gym.data.errors import InvalidRolloutFile, SkippedRolloutWarning
 from vlascope_gym.data.manifest import MANIFEST_NAME, StoreManifest, load_manifest
 from vlascope_gym.data.rollout_file import SUFFIX, RolloutInfo, read_frames, read_info, read_rollout

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from vlascope_gym.data.atomic import atomic_write_bytes
+from vlascope_gym.atomic import atomic_write_bytes
 from vlascope_gym.data.errors import RolloutStoreError
 from vlascope_gym.data.jsonable import to_jsonable
 

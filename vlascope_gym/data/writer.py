@@ -10,7 +10,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vlascope_gym.data import atomic
+from vlascope_gym import atomic
 from vlascope_gym.data.errors import InvalidRolloutFile, StoreMismatchError
 from vlascope_gym.data.frames import check_jpeg_quality, encode_jpeg
 from vlascope_gym.data.jsonable import to_jsonable

@@ -35,7 +35,7 @@ from skl2onnx.common.data_types import DoubleTensorType, guess_proto_type
 from skl2onnx.operator_converters.scaler_op import convert_sklearn_scaler
 from skl2onnx.shape_calculators.scaler import calculate_sklearn_scaler_output_shapes
 
-from vlascope_gym.atomic_dir import check_target, replace_directory
+from vlascope_gym.atomic import check_target, replace_directory
 from vlascope_gym.scoring.characterizer import ConstantScaler
 from vlascope_gym.scoring.scaler import FastStandardScaler
 from vlascope_gym.taxonomy import SHIFT_TYPES
@@ -225,7 +225,7 @@ def export_bundle(
     """Write ``model``'s bundle into directory ``path`` (created if needed) and return it.
 
     The bundle is written into a temporary sibling directory and swapped in for ``path``
-    as a whole (:func:`vlascope_gym.atomic_dir.replace_directory`): at every instant
+    as a whole (:func:`vlascope_gym.atomic.replace_directory`): at every instant
     ``path`` is the old bundle or the new one, so a failed or killed export leaves the old
     one as it was. A ``path`` that is a non-empty directory not holding a bundle is refused.
 

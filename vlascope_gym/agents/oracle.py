@@ -93,6 +93,16 @@ class OracleAgent:
         self.reset()
 
     @property
+    def z0_dim(self) -> int:
+        """Length of ``initial``: the target's and the goal's positions."""
+        return 6
+
+    @property
+    def d_h(self) -> int:
+        """Length of ``representation``: the phase one-hot and the hand's position error."""
+        return len(PHASES) + 3
+
+    @property
     def identity(self) -> dict:
         """What a bundle records of this agent (see :func:`~vlascope_gym.agents.base.
         agent_identity`)."""

@@ -88,7 +88,8 @@ class RepresentationStream:
         raise NotImplementedError
 
     def update(self, h) -> None:
-        """Add the representation of the next step (a checked float64 ``(dim,)`` array)."""
+        """Add the representation of the next step (a checked ``(dim,)`` float array; a
+        float32 one is read as it is, without a float64 copy)."""
         out = self._previous
         scale = self._combine(self.total, h, out)
         self._previous, self.total = self.total, out
@@ -157,7 +158,7 @@ class ExponentialMean(RepresentationStream):
             np.copyto(out, h)
         else:
             np.multiply(old, 1.0 - self.alpha, out=out)
-            out += self.alpha * np.asarray(h)
+            out += self.alpha * np.asarray(h, dtype=np.float64)  # float32 x float stays float32
         return 1.0
 
 

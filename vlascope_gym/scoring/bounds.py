@@ -61,8 +61,9 @@ class TrainingRanges:
         return BOUND_FACTOR * np.maximum(lo, hi)
 
     @cached_property
-    def _command_limits(self) -> tuple[float, ...]:
-        return tuple(self.command_limits.tolist())  # Python floats: 7 fast comparisons
+    def command_limit_values(self) -> tuple[float, ...]:
+        """:attr:`command_limits` as Python floats: seven fast comparisons per step."""
+        return tuple(self.command_limits.tolist())
 
     @cached_property
     def representation_limit(self) -> float:
@@ -146,7 +147,7 @@ class TrainingRanges:
         )
 
     def check_command(self, c: list[float]) -> None:
-        limits = self._command_limits
+        limits = self.command_limit_values
         for j, x in enumerate(c):
             if abs(x) > limits[j]:
                 lo, hi = self.command_min[j], self.command_max[j]

@@ -182,6 +182,37 @@ class ActionFeatureStream:
         self._prev = c
         self.k += 1
 
+    def push_weighted(self, c: list[float], w_sums, w_pairs) -> tuple[float, float]:
+        """:meth:`push`, also returning ``w_sums . t`` and ``w_pairs . p`` for this command's
+        sum terms ``t`` and pair terms ``p``: what a linear model of the features adds.
+
+        One pass over the seven elements (the session's hot path); the sums are added in
+        the same order as :meth:`push`, so the two leave the same state bit for bit.
+        """
+        sums, pairs, prev = self.sums, self.pairs, self._prev
+        g = c[6]
+        sums[0] += g
+        dot_s, dot_p = w_sums[0] * g, 0.0
+        if self.k:
+            for j in range(6):
+                x = c[j]
+                m, v = abs(x), abs(x - prev[j])
+                sums[j + 1] += m
+                pairs[j] += v
+                dot_s += w_sums[j + 1] * m
+                dot_p += w_pairs[j] * v
+            if (g > 0) != (prev[6] > 0):
+                pairs[6] += 1.0
+                dot_p += w_pairs[6]
+        else:
+            for j in range(6):
+                m = abs(c[j])
+                sums[j + 1] += m
+                dot_s += w_sums[j + 1] * m
+        self._prev = c
+        self.k += 1
+        return dot_s, dot_p
+
     def update(self, command) -> np.ndarray:
         """Add one ``(7,)`` decoded command and return the ``(14,)`` features of the prefix.
 

@@ -5,12 +5,16 @@ representation aggregate; each update adds one command and one ``d_h`` vector to
 evaluates the folded logistic model (:class:`~vlascope_gym.scoring.risk.RiskParameters`):
 one ``d_h`` dot product and a few 7-element ones, no ``32 x d_h`` projection. The
 projection is only formed on demand, by :meth:`RiskSession.contributions`.
+
+:meth:`RiskSession.check` validates a step without changing anything and
+:meth:`RiskSession.commit` adds it: the session is where a step's inputs are checked.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -88,6 +92,20 @@ class RiskContributions:
         }
 
 
+class CheckedStep(NamedTuple):
+    """A step :meth:`RiskSession.check` accepted, for :meth:`RiskSession.commit`.
+
+    Opaque to callers: it holds the session, the step it was checked at and the inputs in
+    the form the update uses (the representation by reference, not copied: it must not
+    change before the commit).
+    """
+
+    session: RiskSession
+    step: int
+    command: list
+    representation: np.ndarray | None
+
+
 class RiskSession:
     """Streaming failure risk of one rollout, for a fixed predicted shift type.
 
@@ -98,10 +116,17 @@ class RiskSession:
     training range: see :mod:`vlascope_gym.scoring.bounds`) raises a ValueError and changes
     nothing, so the next valid update continues as if the rejected one had not been made.
 
-    Per step: the action sums (7 + 7 floats), one ``d_h`` dot product ``u . h`` whose
-    aggregate is the whole representation term of the logit, and one ``d_h`` addition to
-    the aggregate itself (kept for :meth:`contributions`). Sessions are independent:
-    create one per rollout with ``scorer.session(ood_type)``.
+    ``update`` is :meth:`check` then :meth:`commit`; a caller that must refuse a step
+    before something else happens (``RiskMonitorWrapper`` before the env moves) calls the
+    two itself, so the inputs are validated once, here and nowhere else.
+
+    Per step: one pass over the seven command elements (range check, then the running
+    sums and their weighted sums), ``h . h`` (which proves every element of ``h`` within
+    the training range when it is small enough; the exact check runs only when it is
+    not), one ``d_h`` addition to the aggregate and one ``d_h`` dot product ``u . agg``,
+    the whole representation term of the logit. Float32 representations are read as they
+    are, without a float64 copy. Sessions are independent: create one per rollout with
+    ``scorer.session(ood_type)``.
 
     Example:
         >>> from vlascope_gym import scoring
@@ -113,6 +138,9 @@ class RiskSession:
         >>> risks = [session.update(c, h) for c, h in zip(r.commands, r.representations)]
         >>> bool(np.isnan(risks[8])), 0.0 <= risks[9] <= 1.0
         (True, True)
+        >>> checked = session.check(r.commands[0], r.representations[0])  # changes nothing
+        >>> session.step, 0.0 <= session.commit(checked) <= 1.0, session.step
+        (40, True, 41)
     """
 
     def __init__(
@@ -137,54 +165,107 @@ class RiskSession:
         self._w_pairs = params.action_weights[7:].tolist()
         self._u = params.u
         self._needs_rep = params.layout.use_representation
+        # What the checks compare against, computed once (the ranges cache them per bundle).
+        self._command_limits = self.ranges.command_limit_values
+        self._h_shape = (self.d_h,)
+        limit = self.ranges.representation_limit
+        # h . h <= limit^2 proves |h_j| <= limit for every j; the margin covers the rounding
+        # of a float32 dot product (relative error below d_h * 2^-24).
+        self._h_square_limit = limit * limit * (1.0 - min(0.5, self.d_h * 2.0**-23))
+        # The aggregate's elements stay below k * limit, so |u . agg| <= |u|_1 * k * limit:
+        # with this bound the logit cannot overflow in any rollout of fewer than 1e20 steps.
+        weight = float(np.abs(self._u).sum())
+        if not weight * limit < 1e280:
+            raise ValueError(
+                f"the risk model's representation weights (sum |u| = {weight:.3g}) times the "
+                f"representation bound {limit:.3g} could overflow the logit: the bundle's "
+                "weights or training ranges are absurd; re-export it"
+            )
         self._actions = ActionFeatureStream()
-        aggregation = params.features.aggregation
-        self._reps = aggregation.stream(self.d_h)
-        self._score = aggregation.stream(1)  # the same aggregate of u . h_i
+        self._dot_sums = 0.0  # the action weights times the running sums, kept as we go
+        self._dot_pairs = 0.0
+        self._reps = params.features.aggregation.stream(self.d_h)
         self.step = 0
         self.risk = math.nan
         self.logit = math.nan
         self._previous: tuple | None = None  # (step, logit, action state) of the last step
 
-    def check_representation(self, representation) -> tuple[np.ndarray, float]:
-        """``(h, u . h)`` for a valid ``(d_h,)`` representation, else a ValueError.
+    # -- validation (the only place the monitor's inputs are checked) ----------------------
 
-        The elements are checked against the training range before the dot product, so
-        an absurd one is named instead of overflowing it.
-        """
-        h = np.asarray(representation, dtype=np.float64)
-        if h.shape != (self.d_h,):
-            raise ValueError(
-                f"representation must have shape ({self.d_h},) (the final-layer hidden state "
-                f"at the last prompt token), got {h.shape}"
-            )
-        self.ranges.check_representation(h)
-        d = float(self._u @ h)
-        if not math.isfinite(d):
-            bad = np.flatnonzero(~np.isfinite(h))
-            if len(bad):
-                raise ValueError(f"representation must be finite; element {bad[0]} is {h[bad[0]]}")
-            raise ValueError("representation is too large: its weighted sum overflows")
-        return h, d
+    def _command(self, command) -> list[float]:
+        if type(command) is np.ndarray and command.dtype.kind == "f" and command.shape == (7,):
+            c = command.tolist()
+        else:
+            c = ActionFeatureStream.check_command(command)
+        # One pass checks range and finiteness: abs(nan) <= x and abs(inf) <= x are False.
+        for x, limit in zip(c, self._command_limits, strict=True):
+            if not abs(x) <= limit:
+                if not all(map(math.isfinite, c)):
+                    raise ValueError(f"command must be finite, got {c}")
+                self.ranges.check_command(c)
+        return c
 
-    def check(self, command, representation=None) -> tuple[list[float], np.ndarray | None, float]:
+    def _representation(self, representation) -> np.ndarray:
+        h = representation
+        if not (type(h) is np.ndarray and h.dtype.kind == "f" and h.shape == self._h_shape):
+            h = np.asarray(representation, dtype=np.float64)
+            if h.shape != self._h_shape:
+                raise ValueError(
+                    f"representation must have shape ({self.d_h},) (the final-layer hidden "
+                    f"state at the last prompt token), got {h.shape}"
+                )
+        if not np.dot(h, h) <= self._h_square_limit:  # False for NaN and inf too
+            # The exact check names the bad element; a large but valid h passes it.
+            self.ranges.check_representation(h)
+        return h
+
+    def check(self, command, representation=None) -> CheckedStep:
         """Validate the next step's inputs without changing the session.
 
-        Returns ``(command, h, u . h)`` as :meth:`update` uses them (``h`` None and the
-        dot product NaN without a representation); a ValueError names what is wrong.
+        Returns what :meth:`commit` takes; a ValueError names what is wrong (shape, NaN or
+        inf, an element far outside the training range, a missing representation).
         """
-        c = ActionFeatureStream.check_command(command)
-        self.ranges.check_command(c)
-        k = self.step + 1
+        c = self._command(command)
         if representation is not None:
-            h, d = self.check_representation(representation)
-            return c, h, d
-        if self._needs_rep and k >= self.k_min:
+            return CheckedStep(self, self.step, c, self._representation(representation))
+        if self._needs_rep and self.step + 1 >= self.k_min:
             raise ValueError(
                 f"representation is required from step k_min = {self.k_min}: pass the "
-                f"({self.d_h},) hidden state of step {k}"
+                f"({self.d_h},) hidden state of step {self.step + 1}"
             )
-        return c, None, math.nan
+        return CheckedStep(self, self.step, c, None)
+
+    def commit(self, checked: CheckedStep) -> float:
+        """Add a step :meth:`check` accepted; return its failure risk (NaN before k_min).
+
+        It cannot fail on the inputs: only a step checked by another session, or at
+        another step of this one, is refused (a ValueError).
+        """
+        session, step, c, h = checked
+        if session is not self or step != self.step:
+            raise ValueError(
+                f"this step was checked at step {step + 1} of "
+                f"{'another session' if session is not self else 'this session'}; this "
+                f"session is at step {self.step + 1}: check it again"
+            )
+        k = step + 1
+        actions = self._actions
+        if k > self.k_min:
+            self._previous = (step, self.logit, actions.state())
+        dot_s, dot_p = actions.push_weighted(c, self._w_sums, self._w_pairs)
+        self._dot_sums += dot_s
+        self._dot_pairs += dot_p
+        self.step = k
+        if k < self.k_min:
+            return math.nan
+        logit = self._offset + self._dot_sums / k + self._dot_pairs / (k - 1)
+        if self._needs_rep:
+            reps = self._reps
+            reps.update(h)
+            logit += float(np.dot(self._u, reps.total)) * reps.scale
+        self.logit = logit
+        self.risk = sigmoid(logit)
+        return self.risk
 
     def update(self, command, representation=None) -> float:
         """Add step ``k = step + 1``; return its failure risk (NaN while ``k < k_min``).
@@ -194,26 +275,7 @@ class RiskSession:
             representation: ``(d_h,)`` hidden state; may be None before step ``k_min`` and
                 for models that do not use the representation.
         """
-        c, h, d = self.check(command, representation)
-        k = self.step + 1
-        actions = self._actions
-        if k > self.k_min:
-            self._previous = (self.step, self.logit, actions.state())
-        actions.push(c)
-        self.step = k
-        if k < self.k_min:
-            return math.nan
-        sums, pairs, w_s, w_p = actions.sums, actions.pairs, self._w_sums, self._w_pairs
-        logit = self._offset
-        logit += sum([w_s[j] * sums[j] for j in range(7)]) / k
-        logit += sum([w_p[j] * pairs[j] for j in range(7)]) / (k - 1)
-        if self._needs_rep:
-            self._reps.update(h)
-            self._score.update(d)
-            logit += float(self._score.total[0]) * self._score.scale
-        self.logit = logit
-        self.risk = sigmoid(logit)
-        return self.risk
+        return self.commit(self.check(command, representation))
 
     @property
     def action_features(self) -> np.ndarray:
@@ -237,16 +299,6 @@ class RiskSession:
         if not self._needs_rep:
             return s, np.zeros(0)
         return s, self.params.features.projection(snap.representation[None])[0]
-
-    def feature_vector(self) -> np.ndarray:
-        """The model-space features ``x_k`` of the current step (before ``S_x``)."""
-        if self.step < self.k_min:
-            raise ValueError(f"no features before step k_min = {self.k_min}")
-        s, r = self._model_space(self.snapshot())
-        type_index = SHIFT_TYPES.index(self.type) if self.type else None
-        return self.params.layout.model_features(
-            type_index, s[None], r[None] if self._needs_rep else None
-        )[0]
 
     def contributions(self, since: SessionSnapshot | None = None) -> RiskContributions:
         """Decompose the logit change from an earlier scored step to the current one.

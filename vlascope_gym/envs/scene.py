@@ -37,6 +37,7 @@ from robosuite.utils.mjcf_utils import (
     xml_path_completion,
 )
 
+from vlascope_gym.envs.control import FastArmControl, unsupported_reason
 from vlascope_gym.envs.meshes import check_visual_quality
 from vlascope_gym.envs.objects import (
     BlackBowl,
@@ -136,6 +137,9 @@ class LiberoSpatialScene(ManipulationEnv):
             (:mod:`vlascope_gym.envs.meshes`; same physics), ``"full"`` robosuite's own.
         render_size: the side of the frames the offscreen buffer is sized for
             (:mod:`vlascope_gym.envs.rendering`; a larger frame still renders).
+        fast_control: run robosuite's controller substep through
+            :class:`~vlascope_gym.envs.control.FastArmControl` (the same trajectories, bit for
+            bit, in about a third of the time); False keeps robosuite's own path.
     """
 
     def __init__(
@@ -146,7 +150,10 @@ class LiberoSpatialScene(ManipulationEnv):
         render_gpu_device_id: int = -1,
         visual_quality: str = "fast",
         render_size: int = 256,
+        fast_control: bool = True,
     ):
+        self.fast_control = bool(fast_control)
+        self._arm_control: FastArmControl | None = None
         self.visual_quality = check_visual_quality(visual_quality)
         self.render_size = int(render_size)
         self.task = task
@@ -300,6 +307,7 @@ class LiberoSpatialScene(ManipulationEnv):
             name: {model.geom_name2id(g) for g in obj.contact_geoms}
             for name, obj in {**self.objects, **self.distractors}.items()
         }
+        self._geom_arrays = {name: np.array(sorted(ids)) for name, ids in self.geom_ids.items()}
         # robosuite calls this at every reset; the collision flags are recorded from the fresh
         # model only (later, parking has zeroed them).
         if getattr(self, "_distractor_collision", None) is None:
@@ -324,9 +332,29 @@ class LiberoSpatialScene(ManipulationEnv):
             observable.set_active(False)
         return observables
 
+    def _update_observables(self, force=False):
+        # Every observable is disabled (above); robosuite would still visit each of them at
+        # every physics substep.
+        if force:
+            super()._update_observables(force=True)
+
     def _reset_internal(self):
         super()._reset_internal()
         self.park_distractors()
+        # robosuite may rebuild the sim or the controllers at a reset: ids are looked up anew.
+        robot = self.robots[0]
+        self._arm_control = (
+            FastArmControl(robot)
+            if self.fast_control and unsupported_reason(robot) is None
+            else None
+        )
+
+    def _pre_action(self, action, policy_step=False):
+        if self._arm_control is None:
+            return super()._pre_action(action, policy_step)
+        if len(action) != self.action_dim:
+            raise ValueError(f"expected a {self.action_dim}-D action, got {len(action)}-D")
+        self._arm_control.control(action, policy_step)
 
     # ------------------------------------------------------------- placement
     def park_distractors(self) -> None:
@@ -403,13 +431,12 @@ class LiberoSpatialScene(ManipulationEnv):
     # --------------------------------------------------------------- success
     def in_contact(self, a: str, b: str) -> bool:
         """Whether any collision geom of object ``a`` touches one of object ``b``."""
-        ga, gb = self.geom_ids[a], self.geom_ids[b]
-        data = self.sim.data
-        for i in range(data.ncon):
-            c = data.contact[i]
-            if (c.geom1 in ga and c.geom2 in gb) or (c.geom1 in gb and c.geom2 in ga):
-                return True
-        return False
+        ga, gb = self._geom_arrays[a], self._geom_arrays[b]
+        contact = self.sim.data._data.contact
+        g1, g2 = contact.geom1, contact.geom2
+        return bool(
+            np.any((np.isin(g1, ga) & np.isin(g2, gb)) | (np.isin(g1, gb) & np.isin(g2, ga)))
+        )
 
     def is_on(self, obj: str, support: str, xy_tolerance: float = 0.03) -> bool:
         """LIBERO's ``On`` predicate: in contact, above it, centres within ``xy_tolerance``."""

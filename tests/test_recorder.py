@@ -84,10 +84,16 @@ class ToyShift(gym.Wrapper):
 class TinyAgent:
     """Steers toward the goal; its 'representation' is a fixed random projection of the obs."""
 
+    z0_dim = 6  # the image's mean colour and the instruction's length, three times
+
     def __init__(self, seed=0):
         rng = np.random.default_rng(seed)
         self.w = rng.standard_normal((D_H, 8)).astype(np.float32)
         self.last_step = None
+
+    @property
+    def d_h(self):
+        return len(self.w)
 
     def reset(self):
         self.first = True
@@ -225,7 +231,9 @@ def test_agent_misuse_is_a_clear_error_and_the_env_stays_usable(tmp_path):
     env.step(step.action)
     with pytest.raises(RuntimeError, match="did not change between steps 1 and 2"):
         env.step(step.action)
-    obs, _ = env.reset(seed=0)  # forgot agent.reset(): no z0 at the first act
+    assert env.unwrapped.k == 1  # refused before the env moved
+    with pytest.warns(UserWarning, match="not recorded: reset"):  # the episode was intact
+        obs, _ = env.reset(seed=0)  # forgot agent.reset(): no z0 at the first act
     agent.act(obs)
     with pytest.raises(RuntimeError, match="initial is None at the first step"):
         env.step(agent.act(obs).action)

@@ -28,6 +28,7 @@ class ReplayAgent:
         self.action_dim = action_dim
         self.last_step = None
         self.acts = 0
+        self.z0_dim, self.d_h = len(rollout.z0), rollout.representations.shape[1]
 
     def reset(self):
         self.k = 0
@@ -161,7 +162,8 @@ def test_characterize_at_reset(rollouts, scorer):
     r = pick(rollouts, scorer, gate=True)
     agent = ReplayAgent(r)
 
-    env = RiskMonitorWrapper(pendulum(), agent=agent, scorer=scorer, characterize_at_reset=True)
+    with pytest.warns(DeprecationWarning, match=r"characterize_at_reset.*monitor.characterize"):
+        env = RiskMonitorWrapper(pendulum(), agent=agent, scorer=scorer, characterize_at_reset=True)
     obs, info = env.reset(seed=0)
     ood = scorer.characterize(r.z0)
     assert (info["ood_score"], info["ood_type"], info["ood_gate"]) == (ood.score, ood.type, True)
@@ -360,7 +362,9 @@ def test_dimension_mismatches(rollouts, scorer):
     r = rollouts[-1]
 
     class Declared(ReplayAgent):
-        d_h = D_H + 1
+        def __init__(self, rollout):
+            super().__init__(rollout)
+            self.d_h = D_H + 1
 
     with pytest.raises(ValueError, match=r"representation has 17 dimensions.*expects 16"):
         RiskMonitorWrapper(pendulum(), agent=Declared(r), scorer=scorer)
@@ -369,7 +373,7 @@ def test_dimension_mismatches(rollouts, scorer):
     z0, c, h = r.z0, r.commands[0], r.representations[0]
     with pytest.raises(ValueError, match=r"initial \(z0\) has shape \(9,\).*expects \(8,\)"):
         env.step(AgentStep(np.zeros(1), c, h, np.zeros(2 * D_MODEL + 1)))
-    with pytest.raises(ValueError, match=r"step 1: representation has shape \(15,\)"):
+    with pytest.raises(ValueError, match=r"step 1: representation must have shape \(16,\)"):
         env.step(AgentStep(np.zeros(1), c, h[:-1], z0))
     with pytest.raises(ValueError, match=r"step 1: command must have shape \(7,\)"):
         env.step(AgentStep(np.zeros(1), c[:6], h, z0))

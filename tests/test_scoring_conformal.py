@@ -51,10 +51,11 @@ def test_too_few_scores_and_bad_arguments_raise_clearly():
     ):
         ConformalThreshold(0.1).fit(np.linspace(0, 1, 8))
     ConformalThreshold(0.1).fit(np.linspace(0, 1, 9))
+    scores = np.linspace(0, 1, 20)
     with pytest.raises(ValueError, match=r"alpha must be in \(0, 1\)"):
-        ConformalThreshold(1.5)
+        ConformalThreshold(1.5).fit(scores)  # a scikit-learn estimator: checked in fit
     with pytest.raises(ValueError, match="first <= last"):
-        ConformalThreshold(0.1, (60, 10))
+        ConformalThreshold(0.1, (60, 10)).fit(scores)
     with pytest.raises(ValueError, match="finite"):
         ConformalThreshold(0.1).fit([0.1, np.nan] * 10)
     with pytest.raises(ValueError, match="not fitted"):

@@ -27,6 +27,7 @@ import math
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
 ALARM_METHOD = "conformal"
 
@@ -74,8 +75,51 @@ def check_steps(steps, k_min: int = 1) -> tuple[int, int]:
     return first, last
 
 
-class ConformalThreshold:
+def alarm_problems(alarm, k_min: int = 1, reach: int | None = None) -> list[str]:
+    """What is wrong with a conformal alarm entry (``manifest["alarm"]``); empty if valid.
+
+    ``reach``: the longest training rollout; an alarm whose first step lies beyond it
+    could never fire.
+    """
+    if not isinstance(alarm, dict):
+        return [f"it is a {type(alarm).__name__}, not an object"]
+    problems = []
+    if alarm.get("method") != ALARM_METHOD:
+        problems.append(f"method is {alarm.get('method')!r}, expected {ALARM_METHOD!r}")
+
+    def number(x) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    t = alarm.get("threshold")
+    if not number(t) or not 0.0 <= t <= 1.0:
+        problems.append(f"threshold is {t!r}, expected a number in [0, 1]")
+    a = alarm.get("alpha")
+    if not number(a) or not 0.0 < a < 1.0:
+        problems.append(f"alpha is {a!r}, expected a number in (0, 1)")
+    n = alarm.get("n")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        problems.append(f"n is {n!r}, expected an int >= 1")
+    s = alarm.get("steps")
+    last = reach if reach is not None else math.inf
+    if (
+        not isinstance(s, (list, tuple))
+        or len(s) != 2
+        or any(isinstance(v, bool) or not isinstance(v, int) for v in s)
+        or not k_min <= s[0] <= min(s[1], last)
+    ):
+        beyond = f" and first <= {reach} (the longest training rollout)" if reach else ""
+        problems.append(
+            f"steps is {s!r}, expected [first, last] with {k_min} <= first <= last{beyond}"
+        )
+    return problems
+
+
+class ConformalThreshold(BaseEstimator):
     """Split-conformal threshold on the running-maximum risk of successful rollouts.
+
+    A scikit-learn estimator: the parameters are stored as given and validated by
+    :meth:`fit`; :meth:`from_manifest` rebuilds a fitted one from a bundle's ``"alarm"``
+    entry (what :meth:`to_manifest` wrote), refusing an entry that is not one.
 
     Args:
         alpha: the tolerated fraction of successful rollouts that ever alarm.
@@ -84,6 +128,7 @@ class ConformalThreshold:
     Attributes (after :meth:`fit`):
         threshold_: alarm when the risk exceeds it.
         n_: the number of calibration scores.
+        steps_: ``(first, last)`` as validated ints.
 
     Example:
         >>> import numpy as np
@@ -93,46 +138,83 @@ class ConformalThreshold:
         (99, 0.942)
         >>> bool(alarm.alarms(np.array([0.95, 0.2]))[0])
         True
+        >>> ConformalThreshold.from_manifest(alarm.to_manifest()).threshold_ == alarm.threshold_
+        True
     """
 
     def __init__(self, alpha: float = 0.1, steps: tuple[int, int] = (10, 60)) -> None:
-        self.alpha = check_alpha(alpha)
-        self.steps = check_steps(steps)
-
-    def get_params(self, deep: bool = True) -> dict:
-        return {"alpha": self.alpha, "steps": self.steps}
+        self.alpha = alpha
+        self.steps = steps
 
     def fit(self, scores: Iterable[float]) -> ConformalThreshold:
         """Calibrate on the running-maximum risks of successful held-out rollouts."""
+        alpha = check_alpha(self.alpha)
+        steps = check_steps(self.steps)
         s = np.sort(np.asarray(list(scores), dtype=np.float64))
         if s.ndim != 1 or not np.isfinite(s).all():
             raise ValueError("scores must be a 1-D sequence of finite risks")
         n = len(s)
-        rank = conformal_rank(n, self.alpha)
+        rank = conformal_rank(n, alpha)
         if rank > n:
-            need = math.ceil(1.0 / self.alpha) - 1
+            need = math.ceil(1.0 / alpha) - 1
             raise ValueError(
-                f"{n} successful calibration rollouts are too few for alpha = {self.alpha}: "
+                f"{n} successful calibration rollouts are too few for alpha = {alpha}: "
                 f"split conformal needs at least {need}; collect more or raise alpha"
             )
         self.threshold_ = float(s[rank - 1])
         self.n_ = n
+        self.steps_ = steps
         return self
+
+    @classmethod
+    def from_manifest(
+        cls, entry, *, k_min: int = 1, reach: int | None = None, where: str = "the bundle"
+    ) -> ConformalThreshold:
+        """The fitted threshold a bundle's ``manifest["alarm"]`` entry describes.
+
+        Args:
+            entry: the entry (``None`` when the manifest has none).
+            k_min: the bundle's first scored step: the alarm may not start before it.
+            reach: the longest training rollout, when known: an alarm that starts after it
+                could never fire.
+            where: names the bundle in the messages.
+
+        A ValueError says what is missing or wrong: no entry at all (with what to run to
+        get one), or each bad field with what was expected.
+        """
+        if entry is None:
+            raise ValueError(
+                f"{where} has no conformal alarm threshold (manifest.json has no 'alarm' "
+                "entry): fit one with `vlascope train DATA --out MODELS`, or pass "
+                "alarm=<a risk threshold in [0, 1]>, or alarm=None"
+            )
+        problems = alarm_problems(entry, k_min, reach)
+        if problems:
+            raise ValueError(f"{where}: manifest.json 'alarm' is invalid: " + "; ".join(problems))
+        alarm = cls(float(entry["alpha"]), tuple(entry["steps"]))
+        alarm.threshold_ = float(entry["threshold"])
+        alarm.n_ = int(entry["n"])
+        alarm.steps_ = check_steps(alarm.steps, k_min)
+        return alarm
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "threshold_"):
+            raise ValueError("this ConformalThreshold is not fitted yet: call fit(scores) first")
 
     def alarms(self, scores) -> np.ndarray:
         """Which rollouts, given their running-maximum risks, raise an alarm."""
-        if not hasattr(self, "threshold_"):
-            raise ValueError("this ConformalThreshold is not fitted yet: call fit(scores) first")
+        self._check_fitted()
         return np.asarray(scores, dtype=np.float64) > self.threshold_
 
     def to_manifest(self) -> dict:
-        """The bundle manifest's ``"alarm"`` entry (read by ``RiskMonitorWrapper``)."""
+        """The bundle manifest's ``"alarm"`` entry (read back by :meth:`from_manifest`)."""
+        self._check_fitted()
         return {
             "method": ALARM_METHOD,
             "threshold": self.threshold_,
-            "alpha": self.alpha,
+            "alpha": float(self.alpha),
             "n": self.n_,
-            "steps": list(self.steps),
+            "steps": list(self.steps_),
             "rule": "alarm at the first step k in [steps[0], steps[1]] with failure_risk > "
             "threshold",
         }

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from vlascope_gym.scoring.aggregation import check_aggregation
 from vlascope_gym.scoring.bounds import TrainingRanges
+from vlascope_gym.scoring.conformal import alarm_problems
 from vlascope_gym.scoring.export import BUNDLE_FILES, FORMAT, FORMAT_VERSION, MANIFEST
 from vlascope_gym.scoring.features import N_ACTION_FEATURES
 from vlascope_gym.scoring.risk import HEAD_DIM
@@ -211,45 +212,6 @@ def _longest_training_rollout(manifest: dict) -> int | None:
     if not isinstance(length, dict) or "max" not in length:
         return None
     return _int(length["max"], "training_summary.ood_length.max", 1)
-
-
-def alarm_problems(alarm, k_min: int = 1, reach: int | None = None) -> list[str]:
-    """What is wrong with a conformal alarm entry (``manifest["alarm"]``); empty if valid.
-
-    ``reach``: the longest training rollout; an alarm whose first step lies beyond it
-    could never fire.
-    """
-    if not isinstance(alarm, dict):
-        return [f"it is a {type(alarm).__name__}, not an object"]
-    problems = []
-    if alarm.get("method") != "conformal":
-        problems.append(f"method is {alarm.get('method')!r}, expected 'conformal'")
-
-    def number(x) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-    t = alarm.get("threshold")
-    if not number(t) or not 0.0 <= t <= 1.0:
-        problems.append(f"threshold is {t!r}, expected a number in [0, 1]")
-    a = alarm.get("alpha")
-    if not number(a) or not 0.0 < a < 1.0:
-        problems.append(f"alpha is {a!r}, expected a number in (0, 1)")
-    n = alarm.get("n")
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        problems.append(f"n is {n!r}, expected an int >= 1")
-    s = alarm.get("steps")
-    last = reach if reach is not None else math.inf
-    if (
-        not isinstance(s, (list, tuple))
-        or len(s) != 2
-        or any(isinstance(v, bool) or not isinstance(v, int) for v in s)
-        or not k_min <= s[0] <= min(s[1], last)
-    ):
-        beyond = f" and first <= {reach} (the longest training rollout)" if reach else ""
-        problems.append(
-            f"steps is {s!r}, expected [first, last] with {k_min} <= first <= last{beyond}"
-        )
-    return problems
 
 
 def _check_alarm(manifest: dict, k_min: int) -> None:

@@ -62,11 +62,22 @@ def convergence_log(where: str = "VLAScope.fit"):
         if not issubclass(x.category, ConvergenceWarning):
             warnings.warn_explicit(x.message, x.category, x.filename, x.lineno)
     if caught:
-        warnings.warn(
-            f"{where}: {'; '.join(caught)} (also in training_summary_['warnings'])",
-            ConvergenceWarning,
-            stacklevel=4,
+        warnings.warn(FitConvergenceWarning(where, caught), stacklevel=4)
+
+
+class FitConvergenceWarning(ConvergenceWarning):
+    """The ConvergenceWarnings of one fit as one warning, with its parts as data: ``where``
+    (the fit) and ``notes`` (one line per distinct warning), so that callers need not parse
+    the message."""
+
+    def __init__(self, where: str, notes: list[str]):
+        self.where, self.notes = where, list(notes)
+        super().__init__(
+            f"{where}: {'; '.join(self.notes)} (also in training_summary_['warnings'])"
         )
+
+    def __reduce__(self):  # pickles with its data, not only the text
+        return type(self), (self.where, self.notes)
 
 
 class VLAScope(BaseEstimator):
@@ -74,7 +85,8 @@ class VLAScope(BaseEstimator):
 
     Reproduces the paper's method with its hyperparameters as defaults; the other
     parameters exist so that ablations and alternative aggregations run through the same
-    code (and the same :func:`~vlascope_gym.scoring.cross_validate`).
+    code (and the same :func:`~vlascope_gym.scoring.cross_validate`). Fitted, it follows
+    :class:`~vlascope_gym.scoring.ScorerLike`, as a loaded bundle does.
 
     Args:
         k_min: first scored step; representations are aggregated from this step on and the

@@ -23,6 +23,7 @@ from scipy.special import expit
 
 from vlascope_gym.scoring.bounds import TrainingRanges
 from vlascope_gym.scoring.characterizer import Characterization, check_z0
+from vlascope_gym.scoring.conformal import ConformalThreshold
 from vlascope_gym.scoring.export import (
     BUNDLE_FILES,
     GRAPHS,
@@ -214,10 +215,18 @@ def _load_stream(path: Path, manifest: dict) -> RiskParameters:
 class Scorer:
     """A verified bundle, serving Module 1 and per-rollout risk sessions.
 
+    It follows :class:`~vlascope_gym.scoring.ScorerLike`, the contract
+    ``RiskMonitorWrapper`` relies on.
+
     Attributes:
         path: the bundle directory.
         manifest: the parsed ``manifest.json`` (unknown fields are kept).
         risk_params: the streaming form of the risk model.
+        alarm: the bundle's fitted :class:`~vlascope_gym.scoring.conformal.
+            ConformalThreshold` (``manifest["alarm"]``, written by ``vlascope train``), or
+            None when it has none.
+        agent_record: the identity of the agent whose rollouts trained the bundle
+            (``manifest["agent"]``), or None.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -239,6 +248,15 @@ class Scorer:
         if self.risk_params.d_h != self.d_h or self.risk_params.k_min != self.k_min:
             raise BundleError(f"{RISK_STREAM}: d_h / k_min differ from the manifest")
         self._probe()
+        # The entry's form was checked by read_manifest; from_manifest parses it.
+        entry = self.manifest.get("alarm")
+        self.alarm = (
+            None
+            if entry is None
+            else ConformalThreshold.from_manifest(entry, k_min=self.k_min, where=str(self.path))
+        )
+        record = self.manifest.get("agent")
+        self.agent_record = dict(record) if isinstance(record, dict) else None
 
     def _probe(self) -> None:
         """Check that the streaming arrays and ``risk.onnx`` are the same model."""
@@ -259,10 +277,6 @@ class Scorer:
                 f"{RISK_STREAM}: does not reproduce {RISK} (max difference "
                 f"{np.abs(got - expected).max():.3g}); the bundle mixes two models"
             )
-
-    @property
-    def shift_types(self) -> tuple[str, ...]:
-        return SHIFT_TYPES
 
     def _z0_batch(self, Z0) -> np.ndarray:
         Z = np.asarray(Z0, dtype=np.float64)

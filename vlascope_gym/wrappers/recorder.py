@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, SupportsFloat
@@ -10,7 +11,7 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from vlascope_gym.agents.base import AgentStep, VLAAgent
+from vlascope_gym.agents.base import AgentStep, VLAAgent, agent_dims, read_step
 from vlascope_gym.data.frames import encode_jpeg
 from vlascope_gym.data.manifest import MANIFEST_NAME
 from vlascope_gym.data.rollout_file import check_rollout_id, non_finite, rollout_path
@@ -45,9 +46,10 @@ class _Episode:
 class RolloutRecorder(gym.Wrapper):
     """Records every finished episode of a VLA policy as one file of a rollout store.
 
-    After each ``step`` the recorder reads ``agent.last_step`` (the command, the
-    representation and, at the first step, ``initial`` = z0) and the action actually sent
-    to the env; when the episode ends (``terminated`` or ``truncated``) it writes the
+    Before each ``step`` the recorder reads ``agent.last_step`` (the command, the
+    representation and, at the first step, ``initial`` = z0; or the AgentStep sent as the
+    action, see :func:`~vlascope_gym.agents.base.read_step`), and after it the action
+    actually sent to the env; when the episode ends (``terminated`` or ``truncated``) it writes the
     rollout atomically with ``success = info["success"]`` of the last step. It changes
     nothing the env or the agent do. An episode abandoned by an early ``reset`` or by
     ``close`` is not recorded (a warning says so), since its outcome is unknown; steps
@@ -71,7 +73,7 @@ class RolloutRecorder(gym.Wrapper):
         >>> from vlascope_gym.agents import AgentStep
         >>> from vlascope_gym.data import RolloutDataset
         >>> class Agent:
-        ...     last_step = None
+        ...     last_step, z0_dim, d_h = None, 4, 8
         ...     def reset(self): self.first = True
         ...     def act(self, obs):
         ...         a = np.zeros(7, np.float32)
@@ -143,11 +145,7 @@ class RolloutRecorder(gym.Wrapper):
         writer: RolloutWriter | None = None,
     ) -> None:
         super().__init__(env)
-        if not isinstance(agent, VLAAgent):
-            raise TypeError(
-                f"agent must follow the VLAAgent protocol (reset(), act(obs) -> AgentStep, "
-                f"last_step); got {type(agent).__name__}"
-            )
+        agent_dims(agent, "RolloutRecorder")  # a TypeError for anything but a VLAAgent
         if record_frames:
             _check_frame_space(env.observation_space, frame_key)
         if task_id is not None and (isinstance(task_id, bool) or not isinstance(task_id, int)):
@@ -265,12 +263,16 @@ class RolloutRecorder(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         if not self._was_reset:
             raise RuntimeError("RolloutRecorder: call reset() before step()")
-        obs, reward, terminated, truncated, info = self.env.step(action)
         ep = self._episode
         if ep is None or ep.broken:  # stepping past the end, or an episode that cannot be kept
-            return obs, reward, terminated, truncated, info
+            return self.env.step(action)
+        # Which step this is, before the env moves: a step the agent did not take loses nothing.
+        k = len(ep.commands) + 1
+        step = read_step(self.agent, action, previous=ep.last_step, k=k, who="RolloutRecorder")
+        obs, reward, terminated, truncated, info = self.env.step(action)
         try:
-            self._record(ep, action, info, obs)
+            sent = step.action if isinstance(action, (AgentStep, Mapping)) else action
+            self._record(ep, step, sent, info, obs)
         except Exception:
             ep.broken = True  # the env is fine; this episode can no longer be recorded
             raise
@@ -279,19 +281,10 @@ class RolloutRecorder(gym.Wrapper):
             self._write(ep, success=bool(info["success"]))
         return obs, reward, terminated, truncated, info
 
-    def _record(self, ep: _Episode, action: Any, info: dict[str, Any], obs: Any) -> None:
-        step = self.agent.last_step
+    def _record(
+        self, ep: _Episode, step: AgentStep, action: Any, info: dict[str, Any], obs: Any
+    ) -> None:
         k = len(ep.commands) + 1
-        if not isinstance(step, AgentStep):
-            raise RuntimeError(
-                f"RolloutRecorder: agent.last_step is {type(step).__name__} at step {k}; call "
-                "agent.act(obs) before each env.step()"
-            )
-        if step is ep.last_step:
-            raise RuntimeError(
-                f"RolloutRecorder: agent.last_step did not change between steps {k - 1} and {k}; "
-                "call agent.act(obs) once per env.step() and send its action"
-            )
         ep.last_step = step
         if "success" not in info:
             raise KeyError(

@@ -1,88 +1,46 @@
-"""RiskMonitorWrapper: ``ood_score``, ``ood_type`` and ``failure_risk`` in ``info``, every step."""
+"""RiskMonitorWrapper: ``ood_score``, ``ood_type`` and ``failure_risk`` in ``info``, every step.
+
+Only the wiring: the step is read by ``agents.base.read_step``, the scorer and its alarm
+come from ``scoring.contract``, and the scorer's session alone validates the inputs.
+"""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
+import warnings
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.error import ResetNeeded
 
-from vlascope_gym.agents.base import AgentStep, VLAAgent, agent_identity, identity_mismatch
-from vlascope_gym.taxonomy import SHIFT_TYPES
+from vlascope_gym.agents.base import AgentStep, VLAAgent, read_step
+from vlascope_gym.scoring.conformal import ConformalThreshold
+from vlascope_gym.scoring.contract import as_scorer, characterize_initial, check_agent
 
 __all__ = ["ALARM_POLICIES", "ConformalAlarm", "RiskMonitorWrapper", "conformal_alarm"]
 
 ALARM_POLICIES = ("flag", "truncate")
 """What ``on_alarm`` may be: only report the alarm, or also end the episode."""
 
-_STEP_KEYS = ("action", "command", "representation")
-_SCORER_API = ("characterize", "session", "k_min", "z0_dim", "d_h")
+_WHO = "RiskMonitorWrapper"
 
 
-class ConformalAlarm(dict):
-    """The split-conformal alarm of a bundle: ``manifest["alarm"]``, validated.
-
-    Keys: ``method`` (``"conformal"``), ``threshold`` (risk above which an alarm is raised),
-    ``alpha`` (the tolerated fraction of successful rollouts that ever alarm), ``n`` (the
-    successful held-out rollouts it was calibrated on) and ``steps`` (``[first, last]``, the
-    steps over which their running maximum was taken; the guarantee holds there only).
-    """
+class ConformalAlarm(ConformalThreshold):
+    """Deprecated name of :class:`~vlascope_gym.scoring.conformal.ConformalThreshold` (what
+    ``scorer.alarm`` is), with the old ``threshold`` (``threshold_``)."""
 
     @property
     def threshold(self) -> float:
-        return float(self["threshold"])
-
-    @property
-    def steps(self) -> tuple[int, int]:
-        first, last = self["steps"]
-        return int(first), int(last)
+        return self.threshold_
 
 
 def conformal_alarm(manifest: dict, where: str = "the bundle") -> ConformalAlarm:
-    """Read and validate ``manifest["alarm"]``; a ValueError says what is missing or wrong."""
-    alarm = manifest.get("alarm")
-    if alarm is None:
-        raise ValueError(
-            f"alarm='conformal' needs a conformal alarm threshold, but {where} has none "
-            "(manifest.json has no 'alarm' entry): fit one with `vlascope train DATA --out "
-            "MODELS`, or pass alarm=<a risk threshold in [0, 1]>, or alarm=None"
-        )
-    from vlascope_gym.scoring.manifest import alarm_problems  # scoring loads onnx: on use
-
-    problems = alarm_problems(alarm)
-    if problems:
-        raise ValueError(f"{where}: manifest.json 'alarm' is invalid: " + "; ".join(problems))
-    return ConformalAlarm(alarm)
-
-
-def _load_scorer(scorer: Any) -> Any:
-    """A path or ``"builtin"`` loaded as a bundle; a scorer object checked for the API."""
-    if isinstance(scorer, (str, Path)):
-        from vlascope_gym import scoring
-
-        try:
-            return scoring.load(scorer)
-        except (OSError, ValueError) as err:
-            raise type(err)(
-                f"RiskMonitorWrapper: the scorer bundle {str(scorer)!r} could not be loaded: {err}"
-            ) from err
-    missing = [name for name in _SCORER_API if not hasattr(scorer, name)]
-    if missing:
-        raise TypeError(
-            f"scorer must be a bundle directory, 'builtin', a scoring.Scorer (scoring.load(dir)) "
-            f"or a fitted scoring.VLAScope; {type(scorer).__name__} has no "
-            f"{', '.join(missing)}"
-        )
-    return scorer
-
-
-def _agent_dims(agent: Any) -> tuple[int | None, int | None]:
-    """``(z0 length, representation length)`` as the agent declares them (None: undeclared)."""
-    z0_dim, d_h = getattr(agent, "z0_dim", None), getattr(agent, "d_h", None)
-    return (None if z0_dim is None else int(z0_dim), None if d_h is None else int(d_h))
+    """Deprecated: read ``scorer.alarm``, or ``ConformalThreshold.from_manifest(entry)``."""
+    msg = "conformal_alarm(manifest) is deprecated: read scorer.alarm (a fitted "
+    msg += "ConformalThreshold) or call ConformalThreshold.from_manifest(manifest.get('alarm'))"
+    warnings.warn(msg, DeprecationWarning, stacklevel=2)
+    return ConformalAlarm.from_manifest(manifest.get("alarm"), where=where)
 
 
 class RiskMonitorWrapper(gym.Wrapper):
@@ -106,23 +64,19 @@ class RiskMonitorWrapper(gym.Wrapper):
       raises none, its outcome being known (the calibration scores steps up to ``T - 1``).
 
     The OOD fields come from the agent's ``initial`` (``z0``) at its first ``act`` after the
-    reset, as in the paper: no extra forward pass. With ``characterize_at_reset=True`` the
-    wrapper asks the agent at ``reset`` instead (one extra forward pass), and the reset's
-    ``info`` carries the OOD fields too; otherwise the reset's ``info`` has ``risk_step=0``,
-    ``failure_risk=nan`` and ``alarm=False`` only.
+    reset, as in the paper: no extra forward pass. The reset's ``info`` has ``risk_step=0``,
+    ``failure_risk=nan`` and ``alarm=False``; to have the OOD fields before the first step,
+    call :meth:`characterize` with the agent's first step's ``initial`` (the wrapper never
+    calls the agent itself).
 
-    Where the step comes from: an :class:`~vlascope_gym.agents.AgentStep` (or a dict with
-    ``action``, ``command``, ``representation`` and optionally ``initial``) passed as the
-    action is used and stripped to its env action, which is how it works inside
-    ``gymnasium.vector.SyncVectorEnv`` / ``AsyncVectorEnv`` (the agents run in the main
-    process); a plain action array needs ``agent=``, whose ``last_step`` is read. The
-    wrapper never changes the action, the observation or the reward; only
-    ``on_alarm="truncate"`` changes the episode, by ending it (``truncated=True``,
-    ``info["alarm"] = True``) so that an evaluation loop saves the simulation time of a
-    predicted failure.
-
-    Work per step is O(1) in ``k`` (the scorer's streaming session: running sums of the
-    action features and of the representation's projection).
+    The step (:func:`~vlascope_gym.agents.base.read_step`): an
+    :class:`~vlascope_gym.agents.AgentStep` (or a dict of its fields) passed as the action
+    is used and stripped to its env action, as inside ``gymnasium.vector`` envs (the agents
+    run in the main process); a plain action needs ``agent=``, whose ``last_step`` is read.
+    The scorer's session validates it before the inner env moves (a refused step raises a
+    ValueError and loses nothing) and adds it after, in O(1). The action, observation and
+    reward are never changed; only ``on_alarm="truncate"`` ends the episode
+    (``truncated=True``), saving the simulation time of a predicted failure.
 
     Example:
         >>> import gymnasium as gym, numpy as np, tempfile
@@ -148,22 +102,23 @@ class RiskMonitorWrapper(gym.Wrapper):
     Args:
         env: the env to monitor (any Gymnasium env; its actions are whatever the agent's
             ``AgentStep.action`` is).
-        agent: the policy whose ``last_step`` is read after each action (a
-            :class:`~vlascope_gym.agents.VLAAgent`); may be None when every action passed
-            is an ``AgentStep`` or a dict (vector envs).
+        agent: the :class:`~vlascope_gym.agents.VLAAgent` whose ``last_step`` is read at
+            each step; None when every action is an ``AgentStep`` or a dict (vector envs).
         scorer: a bundle directory, ``"builtin"`` (the bundle shipped in the package), a
-            :class:`~vlascope_gym.scoring.Scorer`, or a fitted
-            :class:`~vlascope_gym.scoring.VLAScope`.
+            :class:`~vlascope_gym.scoring.Scorer`, a fitted
+            :class:`~vlascope_gym.scoring.VLAScope`, or any
+            :class:`~vlascope_gym.scoring.ScorerLike`.
         alarm: ``None`` (no alarm), a risk threshold in [0, 1] (alarm when
             ``failure_risk > threshold``, at any scored step), or ``"conformal"``: the
             split-conformal threshold stored in the bundle by ``vlascope train``
-            (``manifest["alarm"]``), armed over the step range it was calibrated on.
+            (``scorer.alarm``, from ``manifest["alarm"]``), armed over the step range it was
+            calibrated on.
         on_alarm: ``"flag"`` (report it in ``info``) or ``"truncate"`` (also end the episode).
         gate: apply the OOD gate (the paper's deployment). ``False`` scores every rollout
             under its predicted type, as the paper's gate-independent evaluation does.
-        characterize_at_reset: characterize the initial observation in ``reset`` (needs
-            ``agent``); the agent is reset afterwards, so its next ``act`` is again the
-            episode's first.
+        characterize_at_reset: deprecated: ``reset`` calls ``agent.reset()``, ``act(obs)``
+            and ``reset()`` again for the OOD fields in its ``info``; call
+            :meth:`characterize` with the first step's ``initial`` instead.
 
     Attributes:
         characterization: the episode's :class:`~vlascope_gym.scoring.Characterization`
@@ -187,12 +142,6 @@ class RiskMonitorWrapper(gym.Wrapper):
         characterize_at_reset: bool = False,
     ) -> None:
         super().__init__(env)
-        if agent is not None and not isinstance(agent, VLAAgent):
-            raise TypeError(
-                "agent must follow the VLAAgent protocol (reset(), act(obs) -> AgentStep, "
-                f"last_step), or be None when AgentSteps are passed as actions; got "
-                f"{type(agent).__name__}"
-            )
         if on_alarm not in ALARM_POLICIES:
             raise ValueError(f"on_alarm must be one of {ALARM_POLICIES}, got {on_alarm!r}")
         for name, value in (("gate", gate), ("characterize_at_reset", characterize_at_reset)):
@@ -203,11 +152,16 @@ class RiskMonitorWrapper(gym.Wrapper):
                 "characterize_at_reset=True asks the agent for z0 inside reset(), so it needs "
                 "agent=; without one, the first AgentStep's initial is used (the default)"
             )
+        if characterize_at_reset:
+            msg = "characterize_at_reset=True is deprecated (the wrapper should not drive the "
+            msg += "agent): after env.reset() and agent.reset(), call monitor.characterize("
+            msg += "agent.act(obs).initial), then send that step's action"
+            warnings.warn(msg, DeprecationWarning, stacklevel=2)
         self.agent = agent
-        self.scorer = _load_scorer(scorer)
+        self.scorer = as_scorer(scorer, _WHO)
         self.k_min = int(self.scorer.k_min)
-        self._check_agent_dims(agent)
-        self._check_agent_identity(agent)
+        if agent is not None:
+            check_agent(self.scorer, agent, _WHO)
         self.alarm_threshold, self.alarm_steps, self.alarm_config = self._alarm_policy(alarm)
         if on_alarm == "truncate" and self.alarm_threshold is None:
             raise ValueError(
@@ -218,50 +172,24 @@ class RiskMonitorWrapper(gym.Wrapper):
         self.gate = gate
         self.characterize_at_reset = characterize_at_reset
         self.characterization = None
-        self.session = None
+        self.session = self._session = None  # _session validates even when the gate is closed
         self._k = 0
         self._alarmed = False
         # Why step() must wait for a reset ("" when it need not).
-        self._needs_reset = "RiskMonitorWrapper: call reset() before step()"
+        self._needs_reset = f"{_WHO}: call reset() before step()"
         self._seen_step: AgentStep | None = None
         self._ood_info: dict[str, Any] = {}
-
-    # -- construction helpers -------------------------------------------------------------
-
-    def _check_agent_dims(self, agent: Any) -> None:
-        z0_dim, d_h = _agent_dims(agent) if agent is not None else (None, None)
-        wanted = (int(self.scorer.z0_dim), int(self.scorer.d_h))
-        for what, got, want in (("z0", z0_dim, wanted[0]), ("representation", d_h, wanted[1])):
-            if got is not None and got != want:
-                raise ValueError(
-                    f"the agent's {what} has {got} dimensions, the scorer bundle expects {want}: "
-                    f"the bundle was trained on another policy; use a bundle trained on this "
-                    f"agent's rollouts (vlascope collect + vlascope train)"
-                )
-
-    def _check_agent_identity(self, agent: Any) -> None:
-        recorded = (getattr(self.scorer, "manifest", None) or {}).get("agent")
-        identity = agent_identity(agent) if agent is not None else None
-        if not isinstance(recorded, dict) or identity is None:
-            return  # an agent or a bundle that declares nothing is not checked
-        problems = identity_mismatch(recorded, identity)
-        if problems:
-            raise ValueError(
-                f"the scorer bundle was trained on another agent than this one (the agent has "
-                f"{'; '.join(problems)}): its embeddings and actions are not what the bundle "
-                f"learned, so its scores would mean nothing. Use the agent the bundle records "
-                f"(manifest.json 'agent': {recorded}), or train a bundle on this agent's "
-                f"rollouts (vlascope collect + vlascope train)"
-            )
 
     def _alarm_policy(self, alarm: Any) -> tuple[float | None, tuple[int, int], dict | None]:
         everywhere = (self.k_min, math.inf)
         if alarm is None:
             return None, everywhere, None
         if alarm == "conformal":
-            where = f"the bundle {getattr(self.scorer, 'path', type(self.scorer).__name__)}"
-            config = conformal_alarm(getattr(self.scorer, "manifest", None) or {}, where)
-            return config.threshold, config.steps, dict(config)
+            fitted = getattr(self.scorer, "alarm", None)  # optional in ScorerLike
+            if fitted is None:
+                where = f"the bundle {getattr(self.scorer, 'path', type(self.scorer).__name__)}"
+                ConformalThreshold.from_manifest(None, where=f"alarm='conformal': {where}")
+            return fitted.threshold_, fitted.steps_, fitted.to_manifest()
         if isinstance(alarm, bool) or not isinstance(alarm, (int, float, np.floating)):
             raise ValueError(
                 f"alarm must be None, a risk threshold in [0, 1] or 'conformal', got {alarm!r}"
@@ -270,23 +198,20 @@ class RiskMonitorWrapper(gym.Wrapper):
             raise ValueError(f"alarm threshold must be in [0, 1], got {alarm!r}")
         return float(alarm), everywhere, {"method": "threshold", "threshold": float(alarm)}
 
-    # -- episode ----------------------------------------------------------------------------
-
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self.characterization = None
-        self.session = None
+        self.session = self._session = None
         self._k = 0
         self._alarmed = False
         self._ood_info = {}
         self._needs_reset = ""
         self._seen_step = getattr(self.agent, "last_step", None)
-        if self.characterize_at_reset:
+        if self.characterize_at_reset:  # deprecated: see __init__
             self.agent.reset()
-            probe = self.agent.act(obs)
-            z0 = probe.initial if isinstance(probe, AgentStep) else None
+            z0 = getattr(self.agent.act(obs), "initial", None)
             if z0 is None:
                 raise RuntimeError(
                     "characterize_at_reset: the agent's first act() after reset() returned no "
@@ -294,32 +219,56 @@ class RiskMonitorWrapper(gym.Wrapper):
                 )
             self.agent.reset()
             self._seen_step = self.agent.last_step
-            self._characterize(z0)
+            self.characterize(z0)
         info = dict(info)
         info.update(self._ood_info)
         info.update(risk_step=0, failure_risk=math.nan, alarm=False)
         return obs, info
 
+    def characterize(self, z0: Any) -> dict[str, Any]:
+        """Characterize this episode from the agent's ``initial`` (``z0``) before its first step.
+
+        Returns the OOD fields (``ood_score``, ``ood_type``, ``ood_gate``) that every later
+        ``info`` carries; the first step's own ``initial`` is then not read again. A
+        ValueError (a z0 the scorer refuses) changes nothing.
+        """
+        if self._needs_reset:
+            raise ResetNeeded(self._needs_reset)
+        if self._k:
+            raise RuntimeError(
+                f"{_WHO}: characterize() comes before the episode's first step; this one is "
+                f"at step {self._k}"
+            )
+        ood = characterize_initial(self.scorer, z0, _WHO)
+        self.characterization = ood
+        self._session = self.scorer.session(ood.type)
+        self.session = self._session if ood.gate or not self.gate else None
+        self._ood_info = {"ood_score": ood.score, "ood_type": ood.type, "ood_gate": ood.gate}
+        return dict(self._ood_info)
+
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise ResetNeeded(self._needs_reset)
-        step = self._agent_step(action)
         k = self._k + 1
-        if self.characterization is None:
+        step = read_step(self.agent, action, previous=self._seen_step, k=k, who=_WHO)
+        if self._session is None:
             if step.initial is None:
                 raise RuntimeError(
-                    "RiskMonitorWrapper: the first step after reset has no initial (z0); call "
+                    f"{_WHO}: the first step after reset has no initial (z0); call "
                     "agent.reset() after env.reset() so that its first act() captures it, or "
-                    "pass characterize_at_reset=True"
+                    "call characterize(z0) before the first step"
                 )
-            self._characterize(step.initial)
-        # Everything is checked before the env moves, so a refused step loses nothing.
-        command, representation = self._checked(step, k)
+            self.characterize(step.initial)
+        try:  # the one validation of the step, before the env moves: a refusal loses nothing
+            checked = self._session.check(step.command, step.representation)
+        except ValueError as err:
+            raise ValueError(f"{_WHO}, step {k}: {err}") from None
         obs, reward, terminated, truncated, info = self.env.step(step.action)
+        self._seen_step = step
         self._k = k
-        risk = math.nan
-        if self.session is not None:
-            risk = self.session.update(command, representation)
+        risk = self._session.commit(checked)
+        if self.session is None:
+            risk = math.nan  # not admitted by the gate: no risk at all
         # An alarm predicts the outcome, so the step that ends the episode (outcome known)
         # raises none; the conformal calibration scores prefixes up to T - 1 likewise.
         fired = (
@@ -336,94 +285,10 @@ class RiskMonitorWrapper(gym.Wrapper):
         if fired and self.on_alarm == "truncate":
             truncated = True
             self._needs_reset = (
-                f"RiskMonitorWrapper: the alarm ended this episode at step {k} "
-                "(on_alarm='truncate'); call reset()"
+                f"{_WHO}: the alarm ended this episode at step {k} (on_alarm='truncate'); "
+                "call reset()"
             )
         return obs, reward, terminated, truncated, info
-
-    # -- per-step work ------------------------------------------------------------------------
-
-    def _agent_step(self, action: Any) -> AgentStep:
-        if isinstance(action, AgentStep):
-            return action
-        if isinstance(action, dict):
-            missing = [key for key in _STEP_KEYS if key not in action]
-            if missing:
-                raise ValueError(
-                    f"RiskMonitorWrapper: an action dict needs {', '.join(_STEP_KEYS)} (and "
-                    f"optionally initial); this one lacks {', '.join(missing)}"
-                )
-            return AgentStep(
-                action=action["action"],
-                command=action["command"],
-                representation=action["representation"],
-                initial=action.get("initial"),
-            )
-        if self.agent is None:
-            raise TypeError(
-                f"RiskMonitorWrapper: got a plain action ({type(action).__name__}) and no "
-                "agent: pass agent= to the wrapper, or send the AgentStep (or a dict with "
-                "action, command, representation, initial) as the action"
-            )
-        step = self.agent.last_step
-        k = self._k + 1
-        if not isinstance(step, AgentStep):
-            raise RuntimeError(
-                f"RiskMonitorWrapper: agent.last_step is {type(step).__name__} at step {k}: "
-                "the agent produced no step; call agent.act(obs) before each env.step()"
-            )
-        if step is self._seen_step:
-            raise RuntimeError(
-                f"RiskMonitorWrapper: agent.last_step did not change before step {k}; call "
-                "agent.act(obs) once per env.step() and send its action"
-            )
-        self._seen_step = step
-        return step
-
-    def _characterize(self, z0: Any) -> None:
-        z = np.asarray(z0)
-        if z.shape != (int(self.scorer.z0_dim),):
-            raise ValueError(
-                f"RiskMonitorWrapper: the agent's initial (z0) has shape {z.shape}, the scorer "
-                f"bundle expects ({self.scorer.z0_dim},): use a bundle trained on this agent's "
-                "rollouts"
-            )
-        ood = self.scorer.characterize(z)
-        self.characterization = ood
-        if ood.gate or not self.gate:
-            self.session = self.scorer.session(ood.type)
-        self._ood_info = {"ood_score": ood.score, "ood_type": ood.type, "ood_gate": ood.gate}
-
-    def _checked(self, step: AgentStep, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The step's command and representation as float64, or a ValueError naming step k."""
-        command = np.asarray(step.command, dtype=np.float64)
-        representation = np.asarray(step.representation, dtype=np.float64)
-        if command.shape != (7,):
-            raise ValueError(
-                f"RiskMonitorWrapper, step {k}: command must have shape (7,) "
-                f"[tx, ty, tz, rx, ry, rz, g], got {command.shape}"
-            )
-        d_h = int(self.scorer.d_h)
-        if representation.shape != (d_h,):
-            raise ValueError(
-                f"RiskMonitorWrapper, step {k}: representation has shape "
-                f"{representation.shape}, the scorer bundle expects ({d_h},): use a bundle "
-                "trained on this agent's rollouts"
-            )
-        for name, x in (("command", command), ("representation", representation)):
-            if not np.isfinite(x).all():
-                bad = int(np.flatnonzero(~np.isfinite(x))[0])
-                raise ValueError(
-                    f"RiskMonitorWrapper, step {k}: {name} must be finite; element {bad} is "
-                    f"{x[bad]}"
-                )
-        if self.session is not None:
-            # The session's own checks (training ranges, overflow), before the env moves.
-            try:
-                self.session.check(command, representation)
-            except ValueError as err:
-                raise ValueError(f"RiskMonitorWrapper, step {k}: {err}") from None
-        return command, representation
 
     @property
     def risk_step(self) -> int:
@@ -433,7 +298,3 @@ class RiskMonitorWrapper(gym.Wrapper):
     @property
     def alarmed(self) -> bool:
         return self._alarmed
-
-    @property
-    def shift_types(self) -> tuple[str, ...]:
-        return SHIFT_TYPES

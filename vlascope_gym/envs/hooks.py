@@ -8,15 +8,23 @@ first observation is rendered (so that the observation ``reset`` returns already
 shift).
 
 A wrapper draws its parameters in its own ``reset`` (from the seeded generator), stores them
-on its hook, registers the hook once with ``env.unwrapped.add_scene_hook(hook)`` and then
-calls the inner ``reset``. The scene env calls every registered hook, in registration
-order, at each phase below. A hook must set absolute values at every reset (record the
-model's defaults the first time it touches them), because the env may reuse its model
-between resets.
+on its hook, registers the hook at its first reset with ``add_scene_hook(hook)`` on the
+env's host (:func:`scene_host`) and then calls the inner ``reset``; ``close()`` unregisters
+it. The host calls every registered hook, in registration order, at each phase below. A
+hook must set absolute values at every reset (record the model's defaults the first time
+it touches them), because the env may reuse its model between resets.
+
+Hosts: the project's scene envs are their own host (:class:`SceneHookHost`). Any other
+robosuite env, e.g. ``robosuite.wrappers.GymWrapper(robosuite.make("Lift", ...))``, gets a
+:class:`SuiteHookHost`, which runs the hooks right after the env's own ``_reset_internal``
+(robot and objects placed, before the first observation is rendered) by shadowing that
+method on the instance while hooks are registered, and removes the shadow with the last
+hook. robosuite itself is not edited, and an env with no hook left is exactly as it was.
 """
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 
@@ -73,3 +81,125 @@ class SceneHookHost:
     def scene_hooks(self) -> tuple[SceneHook, ...]:
         """The registered hooks, in the order they run."""
         return tuple(self.__dict__.get("_hooks", ()))
+
+
+class SuiteHookHost(SceneHookHost):
+    """The hook host of a plain robosuite env (a ``robosuite.environments.MujocoEnv``).
+
+    robosuite's ``reset`` is ``_load_model`` / ``_initialize_sim`` (on a hard reset),
+    ``_reset_internal`` (the robot's initial joints, the objects' placement, the render
+    context), then the first observation. While a hook is registered, the env instance's
+    ``_reset_internal`` is shadowed by one that runs the original and then every hook's
+    ``after_placement`` and ``before_observation`` (robosuite runs no settling actions, so
+    the two phases follow each other; there are no placement regions, so
+    ``adjust_regions`` is never called). Hooks receive this host as ``env``: ``env.sim`` is
+    the env's current ``MjSim`` (a hard reset builds a new one every reset, which
+    :class:`~vlascope_gym.perturb.base.ShiftHook` notices), ``env.suite_env`` the robosuite
+    env. Get it with :func:`scene_host`, which keeps one host per robosuite env.
+    """
+
+    def __init__(self, suite_env: Any) -> None:
+        self._suite = weakref.ref(suite_env)  # the env owns its host, not the other way round
+        self._shadow = None
+
+    @property
+    def suite_env(self) -> Any:
+        """The robosuite env (a ReferenceError once it is gone)."""
+        env = self._suite()
+        if env is None:
+            raise ReferenceError("the robosuite env of this hook host no longer exists")
+        return env
+
+    @property
+    def sim(self):
+        """The robosuite env's current ``MjSim`` (None while the env is closed)."""
+        return self.suite_env.sim
+
+    def add_scene_hook(self, hook: SceneHook) -> None:
+        super().add_scene_hook(hook)
+        env = self.suite_env
+        # Installed once; again only if someone removed it (another shadow over ours keeps
+        # ours running beneath it: a second one would run the hooks twice).
+        if self._shadow is None or "_reset_internal" not in env.__dict__:
+            self._shadow = self._make_shadow(env._reset_internal)
+            env._reset_internal = self._shadow
+
+    def remove_scene_hook(self, hook: SceneHook) -> None:
+        super().remove_scene_hook(hook)
+        if self.scene_hooks:
+            return
+        env = self._suite()
+        # Only our own shadow is removed: one installed over it by someone else stays (and
+        # ours under it runs no hooks now).
+        if env is not None and env.__dict__.get("_reset_internal") is self._shadow:
+            del env._reset_internal
+            self._shadow = None
+
+    def _make_shadow(self, reset_internal):
+        host = weakref.ref(self)
+
+        def _reset_internal(*args, **kwargs):
+            out = reset_internal(*args, **kwargs)
+            this = host()
+            if this is not None:
+                this.run_hooks()
+            return out
+
+        return _reset_internal
+
+    def run_hooks(self) -> None:
+        """Run every hook's ``after_placement``, then every hook's ``before_observation``."""
+        hooks = self.scene_hooks
+        if not hooks:
+            return
+        sim = self.sim
+        sim.forward()
+        for hook in hooks:
+            hook.after_placement(self)
+        sim.forward()
+        for hook in hooks:
+            hook.before_observation(self)
+        sim.forward()
+
+
+_SUITE_HOSTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _suite_env(env: Any) -> Any | None:
+    """The robosuite env inside ``env`` (its ``unwrapped``, or down a chain of ``.env``)."""
+    from robosuite.environments.base import MujocoEnv
+
+    obj = getattr(env, "unwrapped", env)
+    for _ in range(32):  # robosuite's and LIBERO's own wrappers keep the env in ``.env``
+        if isinstance(obj, MujocoEnv):
+            return obj
+        obj = getattr(obj, "env", None)
+        if obj is None:
+            return None
+    return None
+
+
+def scene_host(env: Any, who: str = "a scene shift") -> SceneHookHost:
+    """Where ``env``'s scene hooks are registered: ``env.unwrapped`` if it is a
+    :class:`SceneHookHost` (the project's scene envs), else the :class:`SuiteHookHost` of
+    the robosuite env inside it (e.g. under ``robosuite.wrappers.GymWrapper``).
+
+    Raises a TypeError naming what is needed when ``env`` is neither.
+    """
+    base = getattr(env, "unwrapped", env)
+    if isinstance(base, SceneHookHost) and hasattr(base, "sim"):
+        return base
+    suite = _suite_env(base)
+    if suite is None:
+        raise TypeError(
+            f"{who} edits the MuJoCo scene inside reset, so it needs a robosuite env: "
+            f"robosuite.wrappers.GymWrapper(robosuite.make(...)), the project's adapter "
+            f"RobosuiteGymEnv.from_suite(...) or gym.make('vlascope/LiberoSpatial-v0'), or an "
+            f"env whose unwrapped env has `sim` (a robosuite MjSim) and "
+            f"`add_scene_hook(hook)` (vlascope_gym.envs.hooks); {type(base).__name__} is none "
+            f"of these"
+        )
+    host = _SUITE_HOSTS.get(suite)
+    if host is None:
+        host = _SUITE_HOSTS[suite] = SuiteHookHost(suite)
+    return host

@@ -10,8 +10,16 @@
 Each wrapper draws its parameters at every reset from a generator seeded by
 ``reset(seed=...)`` and reports them in ``info["shift"]`` (and, for composed shifts, all
 of them in ``info["shifts"]``); :data:`~vlascope_gym.perturb.levels.LEVELS` 1-5 are defined
-from physical parameters (:func:`~vlascope_gym.perturb.levels.level_table_markdown`).
+from physical parameters, each type in its own module
+(:func:`~vlascope_gym.perturb.levels.level_table_markdown` shows them all).
 :class:`ShiftSampler` lays out the paper's collection protocol.
+
+The scene shifts (background, camera, light, layout, robot) work on robosuite's own envs
+too, e.g. ``make_shift(GymWrapper(robosuite.make("Lift", robots="Panda", ...)), "camera",
+3)`` (layout needs the built-in scene's placement regions and distractors); the
+observation shifts need a Dict observation with an image (noise) or an instruction
+(language), which the project's adapter ``RobosuiteGymEnv.from_suite`` gives any robosuite
+task.
 """
 
 from __future__ import annotations
@@ -23,23 +31,22 @@ from vlascope_gym.perturb.base import NoShift, ShiftWrapper
 from vlascope_gym.perturb.camera import CameraShift
 from vlascope_gym.perturb.language import LanguageShift
 from vlascope_gym.perturb.layout import LayoutShift
-from vlascope_gym.perturb.levels import LEVELS, check_level, level_table, level_table_markdown
+from vlascope_gym.perturb.levels import (
+    LEVELS,
+    check_level,
+    describe,
+    level_table,
+    level_table_markdown,
+)
 from vlascope_gym.perturb.light import LightShift
 from vlascope_gym.perturb.noise import NoiseShift
+from vlascope_gym.perturb.registry import shift_class, shift_classes
 from vlascope_gym.perturb.robot import RobotShift
 from vlascope_gym.perturb.sampler import EpisodeSpec, ShiftSampler
 from vlascope_gym.taxonomy import IN_DISTRIBUTION, SHIFT_TYPES
 
-SHIFTS: dict[str, type[ShiftWrapper]] = {
-    "background": BackgroundShift,
-    "camera": CameraShift,
-    "language": LanguageShift,
-    "light": LightShift,
-    "noise": NoiseShift,
-    "layout": LayoutShift,
-    "robot": RobotShift,
-}
-"""Shift type -> wrapper class, in :data:`SHIFT_TYPES` order."""
+SHIFTS: dict[str, type[ShiftWrapper]] = shift_classes()
+"""Shift type -> wrapper class, in :data:`SHIFT_TYPES` order (found by the registry)."""
 
 
 def make_shift(env: gym.Env, type: str, level: int | None = None, **kwargs) -> gym.Env:  # noqa: A002
@@ -63,7 +70,7 @@ def make_shift(env: gym.Env, type: str, level: int | None = None, **kwargs) -> g
     if level is None:
         raise ValueError(f"shift {type!r} needs a level, one of {', '.join(map(str, LEVELS))}")
     check_level(level)
-    return SHIFTS[type](env, level, **kwargs)
+    return shift_class(type)(env, level, **kwargs)
 
 
 __all__ = [
@@ -83,6 +90,7 @@ __all__ = [
     "ShiftSampler",
     "EpisodeSpec",
     "check_level",
+    "describe",
     "level_table",
     "level_table_markdown",
 ]

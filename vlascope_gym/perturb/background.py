@@ -6,7 +6,7 @@ from the default is the Euclidean distance between their CIELAB colour statistic
 ``(mean L*, mean a*, mean b*, std L*)``: how different the surface looks in colour,
 brightness and contrast. The candidates are ranked by departure from the scene's own
 default texture and split into five bands of (nearly) equal size; level ``l`` draws from
-band ``l`` (:data:`vlascope_gym.perturb.levels.BACKGROUND_LEVELS`).
+band ``l`` (:data:`BACKGROUND_LEVELS`).
 
 The new image is written into the model's texture (resized to its size, on every cube
 face) and uploaded to the render context (mujoco's ``mjr_uploadTexture``, which robosuite's
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,23 @@ import mujoco
 import numpy as np
 
 from vlascope_gym.perturb.base import SceneShiftWrapper, ShiftHook
-from vlascope_gym.perturb.levels import BACKGROUND_LEVELS, LEVELS
+from vlascope_gym.perturb.levels import LEVELS
+
+
+@dataclass(frozen=True)
+class BackgroundLevel:
+    """One background level: which fifth of robosuite's textures, ranked by how far each
+    one's colour statistics lie from the default texture's (CIELAB mean and lightness
+    spread, see the module docstring), replaces the table texture, and whether the walls
+    change too."""
+
+    band: int
+    walls: bool
+
+
+BACKGROUND_LEVELS: dict[int, BackgroundLevel] = {
+    lv: BackgroundLevel(band=lv, walls=lv >= 3) for lv in LEVELS
+}
 
 OBJECT_TEXTURES = frozenset({"bread", "can", "cereal", "lemon", "soda"})
 """robosuite textures that picture an object, not a surface."""
@@ -192,20 +209,19 @@ class _BackgroundHook(ShiftHook):
     def restore(self, env: Any) -> None:
         self._show(env.sim, {})
 
-    def before_observation(self, env: Any) -> None:
-        if self.params is None:
-            self.restore(env)
-            return
+    def on_before_observation(self, env: Any) -> dict[str, Any]:
         bands = self.model_defaults(env.sim)["bands"]
         spec = BACKGROUND_LEVELS[self.level]
         choice: dict[str, str | None] = {}
+        applied: dict[str, Any] = {}
         for surface in ("table", "walls") if spec.walls else ("table",):
             band = bands[surface][spec.band - 1]
             name, departure = band[int(self.rng.integers(len(band)))]
             choice[surface] = name
-            self.params[f"{surface}_texture"] = name
-            self.params[f"{surface}_departure"] = departure
+            applied[f"{surface}_texture"] = name
+            applied[f"{surface}_departure"] = departure
         self._show(env.sim, choice)
+        return applied
 
 
 class BackgroundShift(SceneShiftWrapper):
@@ -217,8 +233,8 @@ class BackgroundShift(SceneShiftWrapper):
     every object keep their appearance.
 
     Args:
-        env: a scene env (``unwrapped`` has ``sim`` and ``add_scene_hook``) with a
-            robosuite ``TableArena`` or geoms named by the two patterns below.
+        env: a robosuite env (robosuite's ``GymWrapper`` or the project's scene envs) with
+            a robosuite ``TableArena`` or geoms named by the two patterns below.
         level: 1 (the most similar textures, table only) to 5 (the most different, table
             and walls).
         table_geoms / wall_geoms: regular expressions of the visual geoms' names.
@@ -233,6 +249,13 @@ class BackgroundShift(SceneShiftWrapper):
     """
 
     shift_type = "background"
+    levels = BACKGROUND_LEVELS
+
+    @classmethod
+    def describe(cls, level: int) -> str:
+        b = BACKGROUND_LEVELS[level]
+        surfaces = "table and walls" if b.walls else "table only"
+        return f"texture from departure band {b.band}/5, {surfaces}"
 
     def __init__(
         self,

@@ -7,6 +7,7 @@ reset, from the default pose recorded the first time it sees the model.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -14,7 +15,28 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vlascope_gym.perturb.base import SceneShiftWrapper, ShiftHook, check_subset
-from vlascope_gym.perturb.levels import CAMERA_LEVELS, CAMERA_MODES
+from vlascope_gym.perturb.levels import LEVELS, bands
+
+
+@dataclass(frozen=True)
+class CameraLevel:
+    """One camera level. Each episode moves the camera in one mode (drawn uniformly):
+    ``"azimuth"`` (H alone), ``"elevation"`` (V with H), ``"distance"`` (S alone) or
+    ``"tilt"`` (the two orientation-only rotations), with its magnitude from this row and
+    its sign drawn at random."""
+
+    azimuth_deg: tuple[float, float]
+    elevation_deg: float
+    distance_scale: tuple[float, float]
+    tilt_deg: float
+
+
+CAMERA_MODES: tuple[str, ...] = ("azimuth", "elevation", "distance", "tilt")
+_AZIMUTH = bands(11.0, 75.0)
+_DISTANCE = bands(1.15, 2.0)
+CAMERA_LEVELS: dict[int, CameraLevel] = {
+    lv: CameraLevel(_AZIMUTH[lv], 15.0, _DISTANCE[lv], 2.0 * lv) for lv in LEVELS
+}
 
 ORBIT_CENTER = (0.0, 0.0, 0.8)
 """The point elevation and distance changes are taken about (LIBERO-Plus's value)."""
@@ -131,10 +153,7 @@ class _CameraHook(ShiftHook):
         sim.model.cam_pos[cid], sim.model.cam_quat[cid] = pos, quat
         sim.forward()
 
-    def before_observation(self, env: Any) -> None:
-        if self.params is None:
-            self.restore(env)
-            return
+    def on_before_observation(self, env: Any) -> dict[str, Any]:
         sim = env.sim
         cid, pos, quat = self.model_defaults(sim)
         # The model stores the pose in the parent body's frame; the shift is in the world's.
@@ -147,20 +166,22 @@ class _CameraHook(ShiftHook):
         sim.model.cam_pos[cid] = parent.inv().apply(new_pos - parent_pos)
         sim.model.cam_quat[cid] = _wxyz(parent.inv() * _rotation(new_quat))
         sim.forward()
-        self.params["pos"] = [round(float(v), 6) for v in new_pos]
-        self.params["quat"] = [round(float(v), 6) for v in new_quat]
+        return {
+            "pos": [round(float(v), 6) for v in new_pos],
+            "quat": [round(float(v), 6) for v in new_quat],
+        }
 
 
 class CameraShift(SceneShiftWrapper):
     """Moves the ``agentview`` camera from its default pose (LIBERO-Plus's camera shift).
 
     At each reset one mode is drawn (azimuth, elevation with azimuth, distance, or tilt)
-    with a magnitude from :data:`vlascope_gym.perturb.levels.CAMERA_LEVELS`; the field of
+    with a magnitude from :data:`CAMERA_LEVELS`; the field of
     view is unchanged. ``info["shift"]["params"]`` holds the change and the resulting world
     ``pos`` / ``quat``.
 
     Args:
-        env: a scene env (``unwrapped`` has ``sim`` and ``add_scene_hook``).
+        env: a robosuite env (robosuite's ``GymWrapper`` or the project's scene envs).
         level: 1 (|H| 11-24 deg, x1.15-1.32, tilt 2 deg) to 5 (|H| 62-75 deg, x1.83-2.00,
             tilt 10 deg).
         camera: the MuJoCo camera to move.
@@ -177,6 +198,16 @@ class CameraShift(SceneShiftWrapper):
     """
 
     shift_type = "camera"
+    levels = CAMERA_LEVELS
+
+    @classmethod
+    def describe(cls, level: int) -> str:
+        c = CAMERA_LEVELS[level]
+        return (
+            f"one of: azimuth H = +-({c.azimuth_deg[0]:g}-{c.azimuth_deg[1]:g}) deg; V = "
+            f"{c.elevation_deg:g} deg with that H; distance x{c.distance_scale[0]:g}-"
+            f"{c.distance_scale[1]:g}; tilt +-{c.tilt_deg:g} deg about Z and Y"
+        )
 
     def __init__(
         self,

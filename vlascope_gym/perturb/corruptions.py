@@ -25,13 +25,6 @@ import math
 import cv2
 import numpy as np
 
-from vlascope_gym.perturb.levels import (
-    MOTION_ANGLE_DEG,
-    NOISE_FAMILIES,
-    NOISE_LEVELS,
-    NOISE_REFERENCE_WIDTH,
-)
-
 
 def _check_image(image: np.ndarray) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3:
@@ -166,11 +159,14 @@ def corrupt(
 
     Returns the corrupted image and the parameters used (pixels of this image).
     """
+    # The level table belongs to the noise shift (noise.py), which imports this module.
+    from vlascope_gym.perturb import noise
+
     _check_image(image)
-    if family not in NOISE_FAMILIES:
-        raise ValueError(f"unknown noise family {family!r}; expected one of {NOISE_FAMILIES}")
-    p = NOISE_LEVELS[level]
-    scale = image.shape[1] / NOISE_REFERENCE_WIDTH
+    if family not in noise.NOISE_FAMILIES:
+        raise ValueError(f"unknown noise family {family!r}; expected one of {noise.NOISE_FAMILIES}")
+    p = noise.NOISE_LEVELS[level]
+    scale = image.shape[1] / noise.NOISE_REFERENCE_WIDTH
 
     def px(value: float, floor: float) -> float:
         # Scaled down to a small image, the mildest blurs would round to no change at all;
@@ -178,7 +174,7 @@ def corrupt(
         return max(value * scale, floor)
 
     if family == "motion_blur":
-        angle = float(rng.uniform(-MOTION_ANGLE_DEG, MOTION_ANGLE_DEG))
+        angle = float(rng.uniform(-noise.MOTION_ANGLE_DEG, noise.MOTION_ANGLE_DEG))
         radius, sigma = px(p.motion_radius, 2.0), px(p.motion_sigma, 1.0)
         params = {"radius_px": radius, "sigma_px": sigma, "angle_deg": angle}
         return motion_blur(image, radius, sigma, angle), params

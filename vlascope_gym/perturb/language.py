@@ -8,9 +8,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from vlascope_gym.perturb.base import ShiftWrapper, check_subset
-from vlascope_gym.perturb.levels import LANGUAGE_LEVELS
+from vlascope_gym.perturb.base import ADAPTER_HINT, ShiftWrapper, check_subset
 from vlascope_gym.perturb.rewrite import KINDS, Rewrite, rewrite_pool
+
+LANGUAGE_LEVELS: dict[int, tuple[float, float]] = {
+    1: (0.0, 0.15),
+    2: (0.15, 0.30),
+    3: (0.30, 0.45),
+    4: (0.45, 0.60),
+    5: (0.60, 1.0),
+}
+"""Bands of *departure* (1 - word-level similarity ratio to the original instruction, see
+:mod:`vlascope_gym.perturb.rewrite`): level 1 is a polite word or one synonym, level 5
+rewrites most of the sentence."""
 
 REWRITE_CHARSET = frozenset(string.ascii_letters + string.digits + " ,.;:'?!-")
 """Every character a rewrite may contain."""
@@ -47,7 +57,7 @@ class LanguageShift(ShiftWrapper):
     LIBERO-Plus's four kinds (synonyms, functional descriptions, added context, polite or
     indirect requests); it keeps the task: the same target bowl, the same goal. The level
     is how far the wording departs from the original (word-level similarity bands, see
-    :data:`vlascope_gym.perturb.levels.LANGUAGE_LEVELS`). ``info["instruction"]`` and
+    :data:`LANGUAGE_LEVELS`). ``info["instruction"]`` and
     ``info["original_instruction"]`` keep the env's own wording (the task's), and
     ``info["shift"]["params"]`` holds both. Nothing else changes: images, state and rewards
     are the inner env's.
@@ -67,6 +77,12 @@ class LanguageShift(ShiftWrapper):
     """
 
     shift_type = "language"
+    levels = LANGUAGE_LEVELS
+
+    @classmethod
+    def describe(cls, level: int) -> str:
+        lo, hi = LANGUAGE_LEVELS[level]
+        return f"word departure {lo:g}-{hi:g} from LIBERO's wording"
 
     def __init__(self, env: gym.Env, level: int, *, kinds: tuple[str, ...] = KINDS):
         kinds = check_subset("kinds", kinds, KINDS)
@@ -77,7 +93,8 @@ class LanguageShift(ShiftWrapper):
         ):
             raise TypeError(
                 "LanguageShift rewrites obs['instruction'], so it needs an env whose "
-                f"observation space is a Dict with a Text 'instruction'; got {space}"
+                f"observation space is a Dict with a Text 'instruction'; got {space}. "
+                f"{ADAPTER_HINT}, with instruction= the task's wording"
             )
         text = space.spaces["instruction"]
         # Rewrites are longer and use punctuation: declare the space they live in.
@@ -101,15 +118,15 @@ class LanguageShift(ShiftWrapper):
         self._u = float(rng.random())
         return {}
 
-    def begin(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
+    def begin(self, obs: dict[str, Any], info: dict[str, Any]) -> dict[str, Any]:
         self._original = str(obs["instruction"])
         self._rewrite = choose_rewrite(self._original, self.level, self._u, self.kinds)
-        self.shift_params.update(
-            original=self._original,
-            instruction=self._rewrite.text,
-            kinds=list(self._rewrite.kinds),
-            departure=round(self._rewrite.departure, 4),
-        )
+        return {
+            "original": self._original,
+            "instruction": self._rewrite.text,
+            "kinds": list(self._rewrite.kinds),
+            "departure": round(self._rewrite.departure, 4),
+        }
 
     def observe(self, obs: dict[str, Any]) -> dict[str, Any]:
         return {**obs, "instruction": self._rewrite.text}

@@ -3,13 +3,32 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from vlascope_gym.perturb.base import SceneShiftWrapper, ShiftHook
-from vlascope_gym.perturb.levels import LAYOUT_DISTRACTORS, LAYOUT_LEVELS
+
+
+@dataclass(frozen=True)
+class LayoutLevel:
+    """One layout level: the largest offset of each placement region's centre (uniform in
+    a disc of this radius, m) and how many distractor objects join the table."""
+
+    max_offset_m: float
+    distractors: tuple[int, int]
+
+
+LAYOUT_LEVELS: dict[int, LayoutLevel] = {
+    1: LayoutLevel(0.01, (0, 0)),
+    2: LayoutLevel(0.02, (1, 2)),
+    3: LayoutLevel(0.03, (2, 3)),
+    4: LayoutLevel(0.04, (3, 4)),
+    5: LayoutLevel(0.05, (4, 5)),
+}
+LAYOUT_DISTRACTORS: tuple[str, ...] = ("bread", "can", "milk", "cereal", "lemon", "bottle")
 
 DISTRACTOR_AREA = ((-0.30, 0.42), (0.15, 0.285))
 """Where distractors may stand: a trapezoid in the table frame given by its far and near
@@ -68,10 +87,14 @@ class _LayoutHook(ShiftHook):
         needs = ("default_regions", "place_on_table", "distractor_names", "task", "scene")
         missing = [n for n in needs if not hasattr(env, n)]
         if missing:
+            what = getattr(env, "suite_env", env)
             raise TypeError(
-                f"LayoutShift moves placement regions and adds distractors, so it needs the "
-                f"built-in LIBERO-Spatial env (vlascope/LiberoSpatial-v0); "
-                f"{type(env).__name__} lacks {missing}"
+                f"LayoutShift moves the scene's named placement regions and stands parked "
+                f"distractor objects on the table, so it needs the built-in LIBERO-Spatial "
+                f"env (gym.make('vlascope/LiberoSpatial-v0')), whose unwrapped env has "
+                f"`default_regions`, `place_on_table` and `distractor_names`; "
+                f"{type(what).__name__} lacks {missing} (robosuite's own tasks place their "
+                f"objects with one sampler and build no distractors)"
             )
         need = LAYOUT_LEVELS[self.level].distractors[1]
         have = tuple(env.distractor_names)
@@ -82,9 +105,7 @@ class _LayoutHook(ShiftHook):
                 f"{LAYOUT_DISTRACTORS}"
             )
 
-    def adjust_regions(self, env: Any, regions: dict[str, Any]) -> None:
-        if self.params is None:
-            return
+    def on_adjust_regions(self, env: Any, regions: dict[str, Any]) -> dict[str, Any]:
         radius = LAYOUT_LEVELS[self.level].max_offset_m
         offsets = {}
         for name in sorted(regions):
@@ -93,11 +114,9 @@ class _LayoutHook(ShiftHook):
             center = (region.center[0] + dx, region.center[1] + dy)
             regions[name] = dataclasses.replace(region, center=center)
             offsets[name] = [round(dx, 5), round(dy, 5)]
-        self.params["region_offsets"] = offsets
+        return {"region_offsets": offsets}
 
-    def after_placement(self, env: Any) -> None:
-        if self.params is None:
-            return
+    def on_after_placement(self, env: Any) -> dict[str, Any]:
         allowed = {frozenset((guest, host)) for guest, host in _hosts(env).items()}
         env.sim.forward()
         touching = contacts(env.scene, allowed)
@@ -111,7 +130,7 @@ class _LayoutHook(ShiftHook):
         touching = contacts(env.scene, allowed)
         if touching:
             raise LayoutCollision(f"distractors put {touching} in contact")
-        self.params["distractors"] = placed
+        return {"distractors": placed}
 
 
 def _hosts(env) -> dict[str, str]:
@@ -164,7 +183,7 @@ class LayoutShift(SceneShiftWrapper):
     Each table region's centre moves by its own random offset, uniform in a disc of radius
     ``0.01 * level`` m (objects standing on another object move with their host). From
     level 2 on, 1-5 of robosuite's objects (bread, can, milk, cereal, lemon, bottle; see
-    :data:`vlascope_gym.perturb.levels.LAYOUT_LEVELS`) stand upright in free spots: at
+    :data:`LAYOUT_LEVELS`) stand upright in free spots: at
     least 3 cm from every object's footprint and 6 cm from the target bowl's and the
     plate's. A draw that leaves two objects (or an object and the robot) in contact is
     rejected and drawn again, so the task stays solvable; ``params["attempts"]`` counts
@@ -185,6 +204,15 @@ class LayoutShift(SceneShiftWrapper):
     """
 
     shift_type = "layout"
+    levels = LAYOUT_LEVELS
+
+    @classmethod
+    def describe(cls, level: int) -> str:
+        y = LAYOUT_LEVELS[level]
+        lo, hi = y.distractors
+        return f"region centres moved <= {y.max_offset_m:g} m, " + (
+            "no distractors" if hi == 0 else f"{lo}-{hi} distractors"
+        )
 
     def __init__(self, env: gym.Env, level: int):
         super().__init__(env, level, _LayoutHook(level))

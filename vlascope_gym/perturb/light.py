@@ -2,13 +2,49 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from vlascope_gym.perturb.base import SceneShiftWrapper, ShiftHook
-from vlascope_gym.perturb.levels import LIGHT_LEVELS
+
+
+@dataclass(frozen=True)
+class LightLevel:
+    """One light level: every scene light changes at once, by these magnitudes.
+
+    LIBERO-Plus varies diffuse, specular, ambient, direction, position and shadows but
+    publishes no ranges, so the levels are defined here from the physical quantities:
+    diffuse and specular intensity are multiplied by ``brighten`` or divided by ``dim``
+    (either, at random; brightening stays small because the default scene's white table
+    is already close to saturation, so more light mostly washes it out); the colour is
+    tinted by channel factors drawn within ``1 +- tint`` and rescaled to mean 1 (a change
+    of colour, not of intensity); while shadows are on, intensity is halved to make up
+    for MuJoCo's shadow passes (:data:`SHADOW_COMPENSATION`); every light's direction
+    turns by ``direction_deg`` about a random axis and its position moves by
+    ``position_m`` in a random direction (which shows only in the shadows of the scene's
+    directional lights); ``ambient`` is added to every light's ambient term; shadows are
+    switched on with ``shadow_probability``.
+    """
+
+    brighten: float
+    dim: float
+    tint: float
+    direction_deg: float
+    position_m: float
+    ambient: float
+    shadow_probability: float
+
+
+LIGHT_LEVELS: dict[int, LightLevel] = {
+    1: LightLevel(1.05, 1.3, 0.10, 10.0, 0.25, 0.02, 0.25),
+    2: LightLevel(1.10, 1.6, 0.15, 20.0, 0.50, 0.04, 0.35),
+    3: LightLevel(1.15, 2.0, 0.20, 30.0, 1.00, 0.06, 0.50),
+    4: LightLevel(1.20, 2.6, 0.30, 45.0, 1.50, 0.08, 0.65),
+    5: LightLevel(1.30, 3.5, 0.40, 60.0, 2.00, 0.10, 0.80),
+}
 
 _FIELDS = ("light_pos", "light_dir", "light_diffuse", "light_specular", "light_ambient")
 
@@ -55,13 +91,13 @@ class _LightHook(ShiftHook):
             getattr(sim.model, field)[:] = value
         sim.forward()
 
-    def before_observation(self, env: Any) -> None:
+    def on_before_observation(self, env: Any) -> dict[str, Any]:
         self.restore(env)
-        if self.params is not None:
-            self._apply(env.sim.model, self.model_defaults(env.sim))
-            env.sim.forward()
+        applied = self._apply(env.sim.model, self.model_defaults(env.sim))
+        env.sim.forward()
+        return applied
 
-    def _apply(self, m, d) -> None:
+    def _apply(self, m, d) -> dict[str, Any]:
         p, spec, rng = self.params, LIGHT_LEVELS[self.level], self.rng
         colour = p["intensity_factor"] * np.asarray(p["tint_rgb"])
         if p["shadows"]:
@@ -83,7 +119,7 @@ class _LightHook(ShiftHook):
                     "ambient": [round(float(v), 5) for v in m.light_ambient[i]],
                 }
             )
-        p["lights"] = lights
+        return {"lights": lights}
 
 
 class LightShift(SceneShiftWrapper):
@@ -92,11 +128,11 @@ class LightShift(SceneShiftWrapper):
     Diffuse and specular intensity are multiplied or divided by the level's factor and
     tinted; every light's direction turns by the level's angle about a random axis and
     its position moves by the level's distance; ambient light is added; shadows switch on
-    with the level's probability (see :data:`vlascope_gym.perturb.levels.LIGHT_LEVELS`).
+    with the level's probability (see :data:`LIGHT_LEVELS`).
     Values are absolute, from the model's recorded defaults, at every reset.
 
     Args:
-        env: a scene env (``unwrapped`` has ``sim`` and ``add_scene_hook``).
+        env: a robosuite env (robosuite's ``GymWrapper`` or the project's scene envs).
         level: 1 (intensity x1.05 or /1.3, 10 deg) to 5 (x1.3 or /3.5, 60 deg).
 
     Example:
@@ -109,6 +145,16 @@ class LightShift(SceneShiftWrapper):
     """
 
     shift_type = "light"
+    levels = LIGHT_LEVELS
+
+    @classmethod
+    def describe(cls, level: int) -> str:
+        g = LIGHT_LEVELS[level]
+        return (
+            f"intensity x{g.brighten:g} or /{g.dim:g}, tint +-{g.tint:g}, direction "
+            f"{g.direction_deg:g} deg, position {g.position_m:g} m, ambient +{g.ambient:g}, "
+            f"shadows p={g.shadow_probability:g}"
+        )
 
     def __init__(self, env: gym.Env, level: int):
         super().__init__(env, level, _LightHook(level))

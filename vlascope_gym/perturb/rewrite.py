@@ -15,7 +15,7 @@ combination of kinds from a generator seeded with constants and the instruction'
 (never Python's randomised ``hash``), so the pool is the same on every machine. Each
 candidate's *departure* is ``1 - r`` where ``r`` is :class:`difflib.SequenceMatcher`'s
 word-level similarity ratio to the original; the language levels are bands of departure
-(:data:`vlascope_gym.perturb.levels.LANGUAGE_LEVELS`), so a level says how far the wording
+(:data:`vlascope_gym.perturb.language.LANGUAGE_LEVELS`), so a level says how far the wording
 moves away, whatever kinds produced it.
 
 Instructions outside the template (another suite, a user's own task) get only the kinds

@@ -9,7 +9,10 @@ import gymnasium as gym
 import numpy as np
 
 from vlascope_gym.perturb.base import SceneShiftWrapper, ShiftHook
-from vlascope_gym.perturb.levels import ROBOT_LEVELS
+from vlascope_gym.perturb.levels import LEVELS
+
+ROBOT_LEVELS: dict[int, float] = {lv: round(0.1 * lv, 4) for lv in LEVELS}
+"""Norm (rad) of the offset added to the 7 arm joints' initial positions."""
 
 ARM_JOINT_PATTERN = r"robot0_joint\d+"
 """robosuite's names for the first robot's arm joints (``robot0_joint1`` ... ``7``)."""
@@ -34,9 +37,8 @@ class _RobotHook(ShiftHook):
                 "pass joint_pattern= matching the arm's joint names"
             )
 
-    def after_placement(self, env: Any) -> None:
-        if self.params is None:
-            return  # the scene set the arm's own initial state: nothing to undo
+    # Disarmed, the hook does nothing: the scene sets the arm's own initial state anyway.
+    def on_after_placement(self, env: Any) -> dict[str, Any]:
         sim = env.sim
         joints = arm_joints(sim, self.pattern)
         direction = np.asarray(self.params["direction"], dtype=float)
@@ -55,10 +57,12 @@ class _RobotHook(ShiftHook):
         sim.data.qpos[addr] = target
         sim.data.qvel[vel] = 0.0
         sim.forward()
-        self.params["joints"] = joints
-        self.params["default_qpos"] = [round(float(v), 6) for v in default]
-        self.params["qpos"] = [round(float(v), 6) for v in target]
-        self.params["applied_norm_rad"] = round(float(np.linalg.norm(target - default)), 6)
+        return {
+            "joints": joints,
+            "default_qpos": [round(float(v), 6) for v in default],
+            "qpos": [round(float(v), 6) for v in target],
+            "applied_norm_rad": round(float(np.linalg.norm(target - default)), 6),
+        }
 
 
 class RobotShift(SceneShiftWrapper):
@@ -70,7 +74,7 @@ class RobotShift(SceneShiftWrapper):
     range is clipped to it (``params["applied_norm_rad"]`` reports the offset applied).
 
     Args:
-        env: a scene env (``unwrapped`` has ``sim`` and ``add_scene_hook``).
+        env: a robosuite env (robosuite's ``GymWrapper`` or the project's scene envs).
         level: 1 (0.1 rad) to 5 (0.5 rad).
         joint_pattern: regular expression of the arm joints' names.
 
@@ -84,10 +88,15 @@ class RobotShift(SceneShiftWrapper):
     """
 
     shift_type = "robot"
+    levels = ROBOT_LEVELS
+
+    @classmethod
+    def describe(cls, level: int) -> str:
+        return f"initial arm joints + {ROBOT_LEVELS[level]:g} rad (7-D norm)"
 
     def __init__(self, env: gym.Env, level: int, *, joint_pattern: str = ARM_JOINT_PATTERN):
         super().__init__(env, level, _RobotHook(joint_pattern), joint_pattern=joint_pattern)
-        self.n_joints = len(arm_joints(env.unwrapped.sim, joint_pattern))
+        self.n_joints = len(arm_joints(self._host.sim, joint_pattern))
 
     def draw(self, rng: np.random.Generator) -> dict[str, Any]:
         direction = rng.standard_normal(self.n_joints)

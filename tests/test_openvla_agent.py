@@ -285,6 +285,16 @@ def test_initial_only_on_the_first_act_after_reset(agent):
     assert not llm._forward_pre_hooks and not llm.get_decoder().norm._forward_hooks
 
 
+def test_declared_dimensions_are_the_steps_lengths(agent):
+    from vlascope_gym.agents import VLAAgent
+    from vlascope_gym.agents.base import agent_dims
+
+    agent.reset()
+    step = agent.act(obs_of(render(1)))
+    assert isinstance(agent, VLAAgent)
+    assert agent_dims(agent, "test") == (len(step.initial), len(step.representation))
+
+
 def test_image_and_language_both_reach_the_captures(agent):
     agent.reset()
     a = agent.act(obs_of(render(1)))

@@ -19,36 +19,10 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
+from vlascope_gym.baselines.session import MethodScorer  # noqa: F401  (its home; kept here)
 from vlascope_gym.scoring.rollout import Rollout
 
 MODES = ("stream", "recompute")
-
-
-class MethodScorer:
-    """The method's fitted ``VLAScope`` (or a loaded scorer) behind the baselines' calls.
-
-    ``session(instruction=, ood_type=)`` opens the method's ``RiskSession`` for the type,
-    and its ``update`` ignores the env action, so :func:`measure_latency` times the method
-    and the baselines the same way (the paper's table puts them side by side).
-    """
-
-    def __init__(self, model) -> None:
-        self.model = model
-
-    def session(self, *, instruction: str | None = None, ood_type: str | None = None):
-        return _MethodSession(self.model.session(ood_type))
-
-
-class _MethodSession:
-    def __init__(self, inner) -> None:
-        self._inner = inner
-
-    @property
-    def step(self) -> int:
-        return self._inner.step
-
-    def update(self, command, representation=None, action=None) -> float:
-        return self._inner.update(command, representation)
 
 
 def session_for(model, rollout: Rollout, ood_type: str | None = None):

@@ -53,3 +53,21 @@ def test_layout_refuses_lift_and_says_why(lift):
     with pytest.raises(TypeError, match="LiberoSpatial"):
         LayoutShift(lift, 2)
     assert lift.scene_hooks == ()
+
+
+def test_the_hook_comes_with_the_first_reset_and_goes_with_detach(lift, baseline):
+    wrapper = make_shift(lift, "camera", 4)
+    assert lift.scene_hooks == ()  # constructing registers nothing
+    wrapper.reset(**RESET)
+    assert lift.scene_hooks == (wrapper.hook,)
+    assert wrapper.detach() is lift and lift.scene_hooks == ()
+    assert np.array_equal(lift.reset(**RESET)[0]["agentview_image"], baseline["agentview_image"])
+
+
+def test_close_unregisters_the_hook_and_closes_the_env():
+    env = RobosuiteGymEnv.from_suite("Lift", instruction="lift the red cube", camera_size=32)
+    wrapper = make_shift(env, "light", 2)
+    wrapper.reset(**RESET)
+    assert env.scene_hooks == (wrapper.hook,)
+    wrapper.close()
+    assert env.scene_hooks == () and env.suite_env is None

@@ -132,6 +132,14 @@ class CumulativeMean(RepresentationStream):
         np.add(old, h, out=out)
         return 1.0 / (self.n + 1)
 
+    def update(self, h) -> None:
+        # RepresentationStream.update with _combine written in: the session's default path.
+        out = self._previous
+        np.add(self.total, h, out=out)
+        self._previous, self.total = self.total, out
+        self._previous_scale, self.scale = self.scale, 1.0 / (self.n + 1)
+        self.n += 1
+
 
 class CurrentValue(RepresentationStream):
     """The latest representation only."""

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
@@ -92,18 +91,11 @@ class RiskContributions:
         }
 
 
-class CheckedStep(NamedTuple):
-    """A step :meth:`RiskSession.check` accepted, for :meth:`RiskSession.commit`.
-
-    Opaque to callers: it holds the session, the step it was checked at and the inputs in
-    the form the update uses (the representation by reference, not copied: it must not
-    change before the commit).
-    """
-
-    session: RiskSession
-    step: int
-    command: list
-    representation: np.ndarray | None
+CheckedStep = tuple
+"""What :meth:`RiskSession.check` returns and :meth:`RiskSession.commit` takes: opaque to
+callers. It is ``(session, step, command, representation)``, the representation held by
+reference (it must not change before the commit); a plain tuple, since a named one costs
+more than a tenth of the update it serves."""
 
 
 class RiskSession:
@@ -192,7 +184,14 @@ class RiskSession:
 
     # -- validation (the only place the monitor's inputs are checked) ----------------------
 
-    def _command(self, command) -> list[float]:
+    def check(self, command, representation=None) -> CheckedStep:
+        """Validate the next step's inputs without changing the session.
+
+        Returns what :meth:`commit` takes; a ValueError names what is wrong (shape, NaN or
+        inf, an element far outside the training range, a missing representation).
+        """
+        # The hot path is inline (a float ndarray of the right shape); the rest is converted,
+        # and every refusal is explained, in the methods below.
         if type(command) is np.ndarray and command.dtype.kind == "f" and command.shape == (7,):
             c = command.tolist()
         else:
@@ -200,40 +199,35 @@ class RiskSession:
         # One pass checks range and finiteness: abs(nan) <= x and abs(inf) <= x are False.
         for x, limit in zip(c, self._command_limits, strict=True):
             if not abs(x) <= limit:
-                if not all(map(math.isfinite, c)):
-                    raise ValueError(f"command must be finite, got {c}")
-                self.ranges.check_command(c)
-        return c
-
-    def _representation(self, representation) -> np.ndarray:
+                self._refuse_command(c)
         h = representation
-        if not (type(h) is np.ndarray and h.dtype.kind == "f" and h.shape == self._h_shape):
-            h = np.asarray(representation, dtype=np.float64)
-            if h.shape != self._h_shape:
+        if h is None:
+            if self._needs_rep and self.step + 1 >= self.k_min:
                 raise ValueError(
-                    f"representation must have shape ({self.d_h},) (the final-layer hidden "
-                    f"state at the last prompt token), got {h.shape}"
+                    f"representation is required from step k_min = {self.k_min}: pass the "
+                    f"({self.d_h},) hidden state of step {self.step + 1}"
                 )
+            return (self, self.step, c, None)
+        if not (type(h) is np.ndarray and h.dtype.kind == "f" and h.shape == self._h_shape):
+            h = self._as_representation(h)
         if not np.dot(h, h) <= self._h_square_limit:  # False for NaN and inf too
             # The exact check names the bad element; a large but valid h passes it.
             self.ranges.check_representation(h)
-        return h
+        return (self, self.step, c, h)
 
-    def check(self, command, representation=None) -> CheckedStep:
-        """Validate the next step's inputs without changing the session.
+    def _refuse_command(self, c: list[float]) -> None:
+        if not all(map(math.isfinite, c)):
+            raise ValueError(f"command must be finite, got {c}")
+        self.ranges.check_command(c)
 
-        Returns what :meth:`commit` takes; a ValueError names what is wrong (shape, NaN or
-        inf, an element far outside the training range, a missing representation).
-        """
-        c = self._command(command)
-        if representation is not None:
-            return CheckedStep(self, self.step, c, self._representation(representation))
-        if self._needs_rep and self.step + 1 >= self.k_min:
+    def _as_representation(self, representation) -> np.ndarray:
+        h = np.asarray(representation, dtype=np.float64)
+        if h.shape != self._h_shape:
             raise ValueError(
-                f"representation is required from step k_min = {self.k_min}: pass the "
-                f"({self.d_h},) hidden state of step {self.step + 1}"
+                f"representation must have shape ({self.d_h},) (the final-layer hidden "
+                f"state at the last prompt token), got {h.shape}"
             )
-        return CheckedStep(self, self.step, c, None)
+        return h
 
     def commit(self, checked: CheckedStep) -> float:
         """Add a step :meth:`check` accepted; return its failure risk (NaN before k_min).

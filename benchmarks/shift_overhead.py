@@ -10,6 +10,11 @@ it contains, timed by a thin wrapper between the two) as a fraction of the bare 
 the median reset time and its ratio. Scene-editing shifts act only
 inside reset, so their step ratio should be 1; noise and language act on every step.
 
+Last, the per-step cost of the ``info["shift"]`` record alone, for each type's record of
+the last episode: handing out the record frozen at reset (``perturb.record.annotate``, what
+the wrappers do since issue 16) against deep-copying it first (what they did before),
+medians of ``--record-reps`` calls, same run.
+
     python benchmarks/shift_overhead.py [--camera-size 256] [--steps 30] [--repeats 5]
         [--level 3] [--json F]
 """
@@ -17,6 +22,7 @@ inside reset, so their step ratio should be 1; noise and language act on every s
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 import time
@@ -28,6 +34,7 @@ from tqdm import tqdm
 import vlascope_gym  # noqa: F401  (registers the env id)
 from vlascope_gym.perturb import SHIFT_TYPES, make_shift
 from vlascope_gym.perturb.levels import NOISE_FAMILIES
+from vlascope_gym.perturb.record import annotate
 
 
 class InnerTimer(gym.Wrapper):
@@ -54,18 +61,32 @@ def configurations() -> list[tuple[str, str | None, dict]]:
     return configs
 
 
-def episode(env, timer: InnerTimer, actions: np.ndarray, seed: int) -> tuple[float, list, list]:
+def episode(env, timer: InnerTimer, actions: np.ndarray, seed: int):
+    """Reset time, step times, the wrappers' own step times, the last step's shift record."""
     start = time.perf_counter()
     env.reset(seed=seed, options={"init_state_id": 0})
     reset_s = time.perf_counter() - start
     steps, own = [], []
     for action in actions:
         start = time.perf_counter()
-        env.step(action)
+        *_, info = env.step(action)
         total = time.perf_counter() - start
         steps.append(total)
         own.append(total - timer.step_s)
-    return reset_s, steps, own
+    return reset_s, steps, own, info.get("shift")
+
+
+def record_cost(record, reps: int) -> tuple[float, float]:
+    """Median seconds per step to annotate ``info`` with ``record``: frozen, deep-copied."""
+    frozen, copied = [], []
+    for _ in range(reps):
+        start = time.perf_counter()
+        annotate({}, record)
+        middle = time.perf_counter()
+        annotate({}, copy.deepcopy(record))
+        copied.append(time.perf_counter() - middle)
+        frozen.append(middle - start)
+    return statistics.median(frozen), statistics.median(copied)
 
 
 def main() -> None:
@@ -75,6 +96,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--level", type=int, default=3)
     parser.add_argument("--task", type=int, default=0)
+    parser.add_argument("--record-reps", type=int, default=20000)
     parser.add_argument("--json", help="also write the results to this JSON file")
     args = parser.parse_args()
 
@@ -84,12 +106,15 @@ def main() -> None:
     actions[:, 6] = -1.0
     configs = configurations()
     results = {name: {"reset": [], "step": [], "own": []} for name, _, _ in configs}
+    records = {}
     for round_ in tqdm(range(args.repeats), desc="rounds"):
         # Each round starts at another configuration, so none always runs first or last.
         offset = round_ % len(configs)
         for name, shift, kwargs in configs[offset:] + configs[:offset]:
             env = timer if shift is None else make_shift(timer, shift, args.level, **kwargs)
-            reset_s, steps, own = episode(env, timer, actions, seed=1)
+            reset_s, steps, own, record = episode(env, timer, actions, seed=1)
+            if record is not None:
+                records[name] = record
             results[name]["reset"].append(reset_s)
             results[name]["step"] += steps
             results[name]["own"] += own
@@ -129,9 +154,16 @@ def main() -> None:
             f"{row['own_step_ms']:.2f} | {100 * row['own_step_fraction']:.1f} % | "
             f"{row['reset_ms']:.0f} | {row['reset_ratio']:.2f} |"
         )
+    print("\n| record of | frozen us / step | deep-copied us / step |")
+    print("| --- | ---: | ---: |")
+    record_rows = []
+    for name, record in records.items():
+        frozen, copied = record_cost(record, args.record_reps)
+        record_rows.append({"config": name, "frozen_us": 1e6 * frozen, "copied_us": 1e6 * copied})
+        print(f"| {name} | {1e6 * frozen:.2f} | {1e6 * copied:.2f} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"args": vars(args), "rows": rows}, f, indent=2)
+            json.dump({"args": vars(args), "rows": rows, "record": record_rows}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ from vlascope_gym.perturb import levels as L
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "shift_golden.json").read_text())
+RECORDED = sorted({key.split("/")[0] for key in GOLDEN["params"]})
+"""The types recorded (a type added later has no golden values and is not compared)."""
 
 
 def _plain(value):
@@ -34,7 +36,8 @@ def test_level_tables_are_unchanged(name):
 def test_constants_descriptions_and_digests_are_unchanged():
     for name, value in GOLDEN["constants"].items():
         assert _plain(getattr(L, name)) == value, name
-    assert [list(row) for row in level_table()] == GOLDEN["level_table"]
+    rows = [list(row) for row in level_table() if row[0] in RECORDED]
+    assert rows == GOLDEN["level_table"]
     assert ShiftSampler(range(10), seed=0).digest() == GOLDEN["digests"]["default"]
     small = ShiftSampler(range(3), id_per_task=2, ood_per_type=3, seed=5)
     assert small.digest() == GOLDEN["digests"]["small"]
@@ -43,6 +46,7 @@ def test_constants_descriptions_and_digests_are_unchanged():
 def test_each_type_owns_its_table_and_the_view_is_the_same_object():
     from vlascope_gym.perturb import SHIFTS, describe
 
+    assert tuple(SHIFTS) == SHIFT_TYPES and set(RECORDED) <= set(SHIFT_TYPES)
     for shift_type, cls in SHIFTS.items():
         assert set(cls.levels) == set(LEVELS)
         assert describe(shift_type, 3) == cls.describe(3)
@@ -58,7 +62,7 @@ def env():
     e.close()
 
 
-@pytest.mark.parametrize("shift", SHIFT_TYPES)
+@pytest.mark.parametrize("shift", RECORDED)
 def test_same_seed_and_level_give_the_recorded_parameters(env, shift):
     seed = 7
     for level in LEVELS:
@@ -73,3 +77,33 @@ def test_same_seed_and_level_give_the_recorded_parameters(env, shift):
             json.dumps({"reset": info["shift"], "step": info2["shift"], "shifts": info2["shifts"]})
         )
         assert got == GOLDEN["params"][f"{shift}/{level}/{seed}"], f"{shift} level {level}"
+
+
+def test_a_new_type_is_one_module_plus_its_taxonomy_entry(monkeypatch):
+    import sys
+    import types
+
+    from vlascope_gym import taxonomy
+    from vlascope_gym.perturb.base import ShiftWrapper
+    from vlascope_gym.perturb.registry import shift_class
+
+    monkeypatch.setattr(taxonomy, "SHIFT_TYPES", (*taxonomy.SHIFT_TYPES, "weather", "smell"))
+    module = types.ModuleType("vlascope_gym.perturb.weather")
+
+    class WeatherShift(ShiftWrapper):
+        shift_type = "weather"
+        levels = {lv: 0.1 * lv for lv in LEVELS}
+
+        @classmethod
+        def describe(cls, level):
+            return f"rain {cls.levels[level]:g} mm/min"
+
+    WeatherShift.__module__ = module.__name__
+    module.WeatherShift = WeatherShift
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    assert shift_class("weather") is WeatherShift
+    assert L.describe("weather", 2) == "rain 0.2 mm/min"
+    with pytest.raises(ImportError, match=r"no module vlascope_gym\.perturb\.smell"):
+        shift_class("smell")
+    with pytest.raises(ValueError, match="unknown shift type 'fog'"):
+        shift_class("fog")

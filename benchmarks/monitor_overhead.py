@@ -10,8 +10,15 @@ times in each of two ways, alternating:
 Reported: the median step time of each, their ratio (end-to-end, measured in this run),
 and the wrapper's own cost per step measured directly (monitored step minus the inner
 step it contains, timed by a thin wrapper between the two), as a fraction of the bare
-step's median. The target is under 1 %. End-to-end ratios of an 80 ms step on a busy CPU are
-noisier than a sub-millisecond effect; the direct cost is the figure to rely on.
+step's median. The target is under 1 %. Also reported: the session's share of that
+(its ``check`` and ``commit``, timed inside the monitor by wrapping the two methods of
+``monitor.session``) and the monitor's work beyond it (target <= 15 us: reading the step,
+the info dict, the alarm; the validation is the session's), and ``session.update`` on the
+same inputs in a second session right after each step, for reference. Right after a
+rendered physics step the caches hold the simulator's data, so all of these are far above
+the same calls in a tight loop. BLAS runs on one thread.
+End-to-end ratios of an 80 ms step on a busy CPU are noisier than a sub-millisecond
+effect; the direct cost is the figure to rely on.
 
 By default the bundle is fitted here on synthetic rollouts with the scripted agent's
 dimensions (z0 = 512, d_h = 256) and the gate is off, so every step is scored (the worst
@@ -25,12 +32,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
 
 import gymnasium as gym
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 import vlascope_gym  # noqa: F401  (registers the env id)
@@ -40,6 +49,7 @@ from vlascope_gym.agents.oracle import OracleAgent
 from vlascope_gym.wrappers import RiskMonitorWrapper
 
 TARGET_OVERHEAD = 0.01
+TARGET_BEYOND_SESSION_US = 15.0
 
 
 class InnerTimer(gym.Wrapper):
@@ -56,6 +66,25 @@ class InnerTimer(gym.Wrapper):
         return out
 
 
+def time_calls(session, spent: list[float]) -> None:
+    """Add the time of ``session.check`` and ``session.commit`` calls to ``spent[0]``."""
+    check, commit = session.check, session.commit
+
+    def timed_check(*a):
+        start = time.perf_counter()
+        out = check(*a)
+        spent[0] += time.perf_counter() - start
+        return out
+
+    def timed_commit(*a):
+        start = time.perf_counter()
+        out = commit(*a)
+        spent[0] += time.perf_counter() - start
+        return out
+
+    session.check, session.commit = timed_check, timed_commit
+
+
 def bundle_for(args) -> scoring.Scorer:
     if args.bundle:
         return scoring.load(args.bundle)
@@ -67,6 +96,11 @@ def bundle_for(args) -> scoring.Scorer:
 
 
 def main() -> int:
+    with threadpool_limits(1):  # the scoring target's setting (and the paper's)
+        return _main()
+
+
+def _main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--camera-size", type=int, default=256)
     parser.add_argument("--task", type=int, default=0)
@@ -100,7 +134,7 @@ def main() -> int:
             break
     n = len(actions)
 
-    bare, monitored, direct = [], [], []
+    bare, monitored, direct, alone, inside, beyond = [], [], [], [], [], []
     for _ in tqdm(range(args.repeats), desc="episode pairs"):
         base.reset(seed=args.seed, options={"init_state_id": 0})
         for action, _ in actions:
@@ -108,19 +142,34 @@ def main() -> int:
             base.step(action)
             bare.append(time.perf_counter() - start)
         monitor.reset(seed=args.seed, options={"init_state_id": 0})
+        reference, spent = None, [0.0]
         for k, (action, command) in enumerate(actions):
             step = AgentStep(action, command, reps[k], z0 if k == 0 else None)
+            spent[0] = 0.0
             start = time.perf_counter()
             monitor.step(step)
             total = time.perf_counter() - start
             monitored.append(total)
             direct.append(total - timer.last)
+            if reference is None:  # the first step opened the session: time its two calls
+                reference = scorer.session(monitor.characterization.type)
+                time_calls(monitor.session, spent)
+            else:
+                inside.append(spent[0])
+                beyond.append(total - timer.last - spent[0])
+            h = reps[k].copy()  # a fresh array, as the policy's output would be
+            start = time.perf_counter()
+            reference.update(command, h)
+            alone.append(time.perf_counter() - start)
 
     bare_ms = 1e3 * statistics.median(bare)
     mon_ms = 1e3 * statistics.median(monitored)
     direct_us = 1e6 * statistics.median(direct)
     q1, _, q3 = statistics.quantiles([1e6 * d for d in direct], n=4)
     fraction = direct_us / (1e3 * bare_ms)
+    alone_us = 1e6 * statistics.median(alone)
+    inside_us = 1e6 * statistics.median(inside)
+    beyond_us = 1e6 * statistics.median(beyond)
     results = {
         "camera_size": args.camera_size,
         "steps_per_episode": n,
@@ -134,6 +183,10 @@ def main() -> int:
         "direct_overhead_us_iqr": [q1, q3],
         "direct_overhead_fraction": fraction,
         "verdict": "meets" if fraction < TARGET_OVERHEAD else "misses",
+        "session_in_monitor_us_median": inside_us,
+        "beyond_session_us_median": beyond_us,
+        "session_update_alone_us_median": alone_us,
+        "load_average": list(os.getloadavg()),
     }
     print(
         f"\n{args.camera_size} px, {n} steps x {args.repeats} episodes each, bundle z0 "
@@ -145,6 +198,12 @@ def main() -> int:
         f"monitor's own work: median {direct_us:.1f} us per step (IQR {q1:.1f}-{q3:.1f}), "
         f"{100 * fraction:.3f} % of the bare step; {results['verdict']} the "
         f"{100 * TARGET_OVERHEAD:.0f} % target"
+    )
+    print(
+        f"of which the session (check + commit): median {inside_us:.1f} us; the monitor's own "
+        f"work beyond it: median {beyond_us:.1f} us (target <= {TARGET_BEYOND_SESSION_US:.0f}"
+        f" us); session.update in a second session after each step {alone_us:.1f} us; load "
+        f"average {os.getloadavg()[0]:.2f}"
     )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:

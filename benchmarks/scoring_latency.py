@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -182,12 +183,13 @@ def main(argv: list[str] | None = None) -> int:
     first, last = args.steps[0], args.steps[-1]
     flat = table[last]["session"] / table[first]["session"]
     print()
-    print(f"session step {last} / step {first}: {flat:.2f} (target < 1.2)")
+    print(f"session step {last} / step {first}: {flat:.2f} (target < 1.2, flat in k)")
     if 60 in table:
         at60 = table[60]["paper"] / table[60]["session"]
         print(f"paper's recompute / session at step 60: {at60:.0f}x (target >= 20x)")
     worst = max(r["session"] for r in table.values())
-    print(f"slowest session median: {worst:.1f} us (target <= 25 us)")
+    print(f"slowest session median: {worst:.1f} us (target <= 8 us)")
+    print(f"load average at the end: {os.getloadavg()[0]:.2f} (a shared machine inflates all)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(

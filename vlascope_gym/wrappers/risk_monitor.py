@@ -279,7 +279,7 @@ class RiskMonitorWrapper(gym.Wrapper):
             and risk > self.alarm_threshold  # False for NaN
         )
         self._alarmed = self._alarmed or fired
-        info = dict(info)
+        info = info if type(info) is dict else dict(info)  # a fresh dict per step: add to it
         info.update(self._ood_info)
         info.update(risk_step=k, failure_risk=risk, alarm=self._alarmed)
         if fired and self.on_alarm == "truncate":

@@ -187,19 +187,16 @@ class ActionFeatureStream:
         sum terms ``t`` and pair terms ``p``: what a linear model of the features adds.
 
         The session's hot path, so written out element by element (a third faster than a
-        loop in CPython); each running sum gets the same additions in the same order as in
-        :meth:`push`, so the two leave the same state bit for bit.
+        loop in CPython). The sums go into new lists, so the previous ones stay valid as
+        they are (the session keeps them as the previous step's state without a copy);
+        each sum gets the same additions in the same order as in :meth:`push`, so the two
+        leave the same state bit for bit.
         """
-        sums, pairs, ws = self.sums, self.pairs, w_sums
+        ws = w_sums
         c0, c1, c2, c3, c4, c5, g = c
         m0, m1, m2, m3, m4, m5 = abs(c0), abs(c1), abs(c2), abs(c3), abs(c4), abs(c5)
-        sums[0] += g
-        sums[1] += m0
-        sums[2] += m1
-        sums[3] += m2
-        sums[4] += m3
-        sums[5] += m4
-        sums[6] += m5
+        s0, s1, s2, s3, s4, s5, s6 = self.sums
+        self.sums = [s0 + g, s1 + m0, s2 + m1, s3 + m2, s4 + m3, s5 + m4, s6 + m5]
         dot_s = ws[0] * g + ws[1] * m0 + ws[2] * m1 + ws[3] * m2 + ws[4] * m3 + ws[5] * m4
         dot_s += ws[6] * m5
         dot_p = 0.0
@@ -207,16 +204,12 @@ class ActionFeatureStream:
             p0, p1, p2, p3, p4, p5, pg = self._prev
             v0, v1, v2 = abs(c0 - p0), abs(c1 - p1), abs(c2 - p2)
             v3, v4, v5 = abs(c3 - p3), abs(c4 - p4), abs(c5 - p5)
-            pairs[0] += v0
-            pairs[1] += v1
-            pairs[2] += v2
-            pairs[3] += v3
-            pairs[4] += v4
-            pairs[5] += v5
+            q0, q1, q2, q3, q4, q5, q6 = self.pairs
+            switch = (g > 0) != (pg > 0)
+            self.pairs = [q0 + v0, q1 + v1, q2 + v2, q3 + v3, q4 + v4, q5 + v5, q6 + switch]
             wp = w_pairs
             dot_p = wp[0] * v0 + wp[1] * v1 + wp[2] * v2 + wp[3] * v3 + wp[4] * v4 + wp[5] * v5
-            if (g > 0) != (pg > 0):
-                pairs[6] += 1.0
+            if switch:
                 dot_p += wp[6]
         self._prev = c
         self.k += 1

@@ -196,10 +196,20 @@ class RiskSession:
             c = command.tolist()
         else:
             c = ActionFeatureStream.check_command(command)
-        # One pass checks range and finiteness: abs(nan) <= x and abs(inf) <= x are False.
-        for x, limit in zip(c, self._command_limits, strict=True):
-            if not abs(x) <= limit:
-                self._refuse_command(c)
+        # Range and finiteness at once (abs(nan) <= x and abs(inf) <= x are False), written
+        # out: a loop over the seven costs twice as much.
+        c0, c1, c2, c3, c4, c5, g = c
+        l0, l1, l2, l3, l4, l5, lg = self._command_limits
+        if not (
+            abs(c0) <= l0
+            and abs(c1) <= l1
+            and abs(c2) <= l2
+            and abs(c3) <= l3
+            and abs(c4) <= l4
+            and abs(c5) <= l5
+            and abs(g) <= lg
+        ):
+            self._refuse_command(c)
         h = representation
         if h is None:
             if self._needs_rep and self.step + 1 >= self.k_min:
@@ -210,7 +220,8 @@ class RiskSession:
             return (self, self.step, c, None)
         if not (type(h) is np.ndarray and h.dtype.kind == "f" and h.shape == self._h_shape):
             h = self._as_representation(h)
-        if not np.dot(h, h) <= self._h_square_limit:  # False for NaN and inf too
+        # float(): a NumPy scalar comparison costs more than the dot product itself.
+        if not float(np.dot(h, h)) <= self._h_square_limit:  # False for NaN and inf too
             # The exact check names the bad element; a large but valid h passes it.
             self.ranges.check_representation(h)
         return (self, self.step, c, h)
@@ -244,8 +255,8 @@ class RiskSession:
             )
         k = step + 1
         actions = self._actions
-        if k > self.k_min:
-            self._previous = (step, self.logit, actions.state())
+        if k > self.k_min:  # push_weighted replaces the lists: these stay as they are
+            self._previous = (step, self.logit, (actions.k, actions.sums, actions.pairs))
         dot_s, dot_p = actions.push_weighted(c, self._w_sums, self._w_pairs)
         self._dot_sums += dot_s
         self._dot_pairs += dot_p

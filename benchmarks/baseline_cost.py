@@ -16,9 +16,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from vlascope_gym.baselines.harness import parse_epochs
 from vlascope_gym.baselines.protocol import one_thread
 from vlascope_gym.baselines.registry import get_baseline
+from vlascope_gym.commands.baseline_options import parse_epochs
 from vlascope_gym.data import RolloutDataset
 
 FULL = {"actprobe": 400, "safe-mlp": 1000, "safe-lstm": 1000}

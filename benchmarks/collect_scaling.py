@@ -42,9 +42,9 @@ os.environ.setdefault("LP_NUM_THREADS", "1")
 import ray  # noqa: E402
 
 from vlascope_gym.data import RolloutDataset  # noqa: E402
-from vlascope_gym.data.collection import CollectConfig, EpisodeRunner, collect  # noqa: E402
-from vlascope_gym.data.ray_collection import CollectActor, init_local, store_writer  # noqa: E402
 from vlascope_gym.perturb import ShiftSampler  # noqa: E402
+from vlascope_gym.runs.collection import CollectConfig, EpisodeRunner, collect  # noqa: E402
+from vlascope_gym.runs.ray_collection import CollectActor, init_local, store_writer  # noqa: E402
 
 TARGET_OVERHEAD = 0.05
 

@@ -28,7 +28,7 @@ from tqdm import tqdm
 import vlascope_gym  # noqa: F401  (registers the env id)
 from vlascope_gym import scoring
 from vlascope_gym.agents import ScriptedAgent
-from vlascope_gym.collect import parse_tasks
+from vlascope_gym.commands.options import parse_tasks
 from vlascope_gym.perturb import ShiftSampler
 
 

@@ -199,7 +199,7 @@ def _levels(text: str) -> tuple[int, ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vlascope_gym.collect import parse_tasks, parse_types
+    from vlascope_gym.commands.options import parse_tasks, parse_types
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", type=parse_tasks, default=list(range(10)), help="e.g. 0-9, 0,3")

@@ -18,11 +18,11 @@ import gymnasium as gym
 import numpy as np
 
 import vlascope_gym  # noqa: F401  (registers vlascope/LiberoSpatial-v0)
-from vlascope_gym import scoring
-from vlascope_gym.collect import parse_tasks, parse_types
+from vlascope_gym import agents, scoring
+from vlascope_gym.commands.options import parse_tasks, parse_types
 from vlascope_gym.data import RolloutDataset
-from vlascope_gym.data.collection import collect
 from vlascope_gym.perturb import ShiftSampler
+from vlascope_gym.runs import collect
 from vlascope_gym.scoring.conformal import calibrate_alarm
 from vlascope_gym.wrappers import RiskMonitorWrapper
 
@@ -98,14 +98,9 @@ env = spec.wrap(
         max_steps=args.max_steps,
     )
 )
-if args.agent == "scripted":
-    from vlascope_gym.agents.scripted import ScriptedAgent
-
-    agent = ScriptedAgent(seed=args.seed)
-else:
-    from vlascope_gym.agents import OracleAgent
-
-    agent = OracleAgent(env)
+# agents.make builds any registered agent by name; the oracle reads its env's simulator.
+config = {"seed": args.seed} if args.agent == "scripted" else {"env": env}
+agent = agents.make(args.agent, **config)
 env = RiskMonitorWrapper(env, agent=agent, scorer=scorer, gate=False)
 obs, info = env.reset(seed=10**6 + args.seed, options={"init_state_id": spec.init_state_id})
 agent.reset()

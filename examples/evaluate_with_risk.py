@@ -6,7 +6,7 @@ OOD characterization and the streaming failure risk to ``info`` at every step. W
 ``--early-stop`` the conformal alarm ends predicted failures early (``on_alarm="truncate"``),
 which saves their simulation time.
 
-For OpenVLA, swap the agent: ``OpenVLAAgent.from_pretrained(path)`` and a bundle trained on
+For OpenVLA, swap the agent: ``agents.make("openvla", checkpoint=path)`` and a bundle trained on
 OpenVLA's rollouts (``vlascope collect --agent openvla`` then ``vlascope train``).
 
     python examples/evaluate_with_risk.py [--task 0] [--shift camera] [--level 3]
@@ -20,7 +20,7 @@ import argparse
 import gymnasium as gym
 
 import vlascope_gym  # noqa: F401  (registers vlascope/LiberoSpatial-v0)
-from vlascope_gym.agents.scripted import ScriptedAgent
+from vlascope_gym import agents
 from vlascope_gym.perturb import make_shift
 from vlascope_gym.wrappers import RiskMonitorWrapper
 
@@ -44,7 +44,7 @@ env = gym.make(
     max_steps=args.max_steps,
 )
 env = make_shift(env, args.shift, None if args.shift == "id" else args.level)
-agent = ScriptedAgent(seed=args.seed)
+agent = agents.make("scripted", seed=args.seed)  # any of agents.available()
 env = RiskMonitorWrapper(
     env,
     agent=agent,

@@ -15,10 +15,7 @@ from vlascope_gym.baselines import CosineNearestNeighbourOOD, InstructionEncoder
 from vlascope_gym.baselines.cosine_nn import cosine_nn_cross_validate
 from vlascope_gym.baselines.latency import MethodScorer, feed, measure_latency, prefix
 from vlascope_gym.baselines.logistic import ContextLogistic
-from vlascope_gym.baselines.plots import plot_roc_auc_against_step
 from vlascope_gym.baselines.protocol import (
-    BaselineReport,
-    BaselineResult,
     characterizer_types,
     choose_validation_task,
     evaluate_baselines,
@@ -506,7 +503,7 @@ def test_segmented_lstm_equals_the_full_run_on_valid_steps():
 def test_baseline_epochs_option():
     import argparse
 
-    from vlascope_gym.baselines.harness import parse_epochs
+    from vlascope_gym.commands.baseline_options import parse_epochs
 
     assert parse_epochs("50") == 50
     assert parse_epochs("actprobe=100, safe-lstm=3") == {"actprobe": 100, "safe-lstm": 3}
@@ -665,29 +662,6 @@ def test_method_latency_through_the_same_harness():
     assert res[30]["n_calls"] == 3 and res[30]["median_ms"] > 0
 
 
-def test_roc_auc_plot_has_a_line_per_baseline(rollouts, tmp_path):
-    rng = np.random.default_rng(0)
-    results = {}
-    for name, noise in (("a", 0.5), ("b", 2.0)):
-        res = BaselineResult(name, f"label {name}", (0, 1), rollouts=rollouts)
-        for seed in (0, 1):
-            res.predictions[seed] = {
-                r.rollout_id: r.failed + rng.normal(0, noise, r.T) for r in rollouts
-            }
-        results[name] = res
-    rep = BaselineReport(results, (10, 30, 60), {})
-    method = {"label": "VLA-Scope", "steps": [10, 30, 60], "roc_auc": [0.6, None, 0.8]}
-    ax = plot_roc_auc_against_step(rep, method=method)
-    assert [line.get_label() for line in ax.get_lines()][:3] == ["VLA-Scope", "label a", "label b"]
-    np.testing.assert_allclose(
-        ax.get_lines()[1].get_ydata(), [results["a"].roc_auc_at(k)["mean"] for k in (10, 30, 60)]
-    )
-    assert np.isnan(ax.get_lines()[0].get_ydata()[1])  # undefined: a gap, not a number
-    path = tmp_path / "roc.png"
-    ax.figure.savefig(path)
-    assert path.stat().st_size > 1000
-
-
 # -- vlascope evaluate --baselines -------------------------------------------------------
 
 
@@ -731,5 +705,7 @@ def test_evaluate_cli_with_baselines(tmp_path, capsys):
 
     rc, _, err = run_cli([*argv, "--baselines", "actprobe,safe"], capsys)
     assert rc == 2 and "unknown baseline 'safe'" in err and "Traceback" not in err
-    rc, _, err = run_cli([*argv, "--baselines", "all", "--baseline-epochs", "0"], capsys)
-    assert rc == 2 and "--baseline-epochs" in err and "positive integer" in err
+    with pytest.raises(SystemExit) as exit_info:  # refused by the parser, like any bad flag
+        run_cli([*argv, "--baselines", "all", "--baseline-epochs", "0"], capsys)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "--baseline-epochs" in err and "positive integer" in err

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from vlascope_gym.cli import main as vlascope
-from vlascope_gym.collect import AGENT_CHOICES, parse_shard, parse_tasks, parse_types
+from vlascope_gym.commands.options import parse_shard, parse_tasks, parse_types
 from vlascope_gym.data import RolloutDataset, StoreMismatchError
-from vlascope_gym.data.collection import AGENTS, check_shard, collect, rollout_id, shard_specs
 from vlascope_gym.perturb import ShiftSampler
+from vlascope_gym.runs.collection import AGENTS, check_shard, collect, rollout_id, shard_specs
 from vlascope_gym.taxonomy import CATEGORIES
 
 # A small protocol: 1 task x (2 in-distribution + camera + layout), 10-action budget, 32 px.
@@ -111,8 +111,15 @@ def test_usage_errors_come_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "store").exists()
 
 
-def test_the_command_offers_every_agent():
-    assert AGENT_CHOICES == AGENTS
+def test_the_command_offers_every_registered_agent(capsys):
+    from vlascope_gym import agents
+
+    assert AGENTS == agents.available() == ("scripted", "oracle", "openvla")
+    with pytest.raises(SystemExit):
+        vlascope(["collect", "--agent", "no-such-agent"])
+    err = capsys.readouterr().err
+    assert "invalid choice: 'no-such-agent'" in err
+    assert all(f"'{name}'" in err for name in agents.available())
 
 
 def test_bad_collect_calls(tmp_path):

@@ -15,7 +15,7 @@ from vlascope_gym.cli import main as vlascope
 
 def test_the_builtin_bundle_ships_with_the_package():
     from vlascope_gym.agents.scripted import ScriptedAgent
-    from vlascope_gym.demo import CAMERA_SIZE
+    from vlascope_gym.commands.demo import CAMERA_SIZE
 
     scorer = scoring.load("builtin")
     agent = ScriptedAgent(seed=0)

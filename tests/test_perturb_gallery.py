@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from vlascope_gym.cli import COMMANDS, build_parser
-from vlascope_gym.perturb import SHIFT_TYPES, gallery
+from vlascope_gym.commands import gallery
+from vlascope_gym.perturb import SHIFT_TYPES
 from vlascope_gym.perturb.levels import LEVELS
 
 
@@ -51,7 +52,7 @@ def test_the_command_writes_one_picture(cells, tmp_path, capsys, monkeypatch):
     ],
 )
 def test_gallery_refuses_bad_arguments(argv, message, capsys):
-    assert COMMANDS["gallery"][0] == "vlascope_gym.perturb.gallery"
+    assert COMMANDS["gallery"][0] == "vlascope_gym.commands.gallery"
     with pytest.raises(SystemExit) as exit_info:
         build_parser().parse_args(["gallery", *argv])
     err = capsys.readouterr().err.splitlines()

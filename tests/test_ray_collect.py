@@ -25,9 +25,9 @@ ray = pytest.importorskip("ray")
 
 from vlascope_gym.cli import main as vlascope  # noqa: E402
 from vlascope_gym.data import RolloutDataset  # noqa: E402
-from vlascope_gym.data.collection import collect, rollout_id  # noqa: E402
-from vlascope_gym.data.ray_collection import init_local  # noqa: E402
 from vlascope_gym.perturb import ShiftSampler  # noqa: E402
+from vlascope_gym.runs.collection import collect, rollout_id  # noqa: E402
+from vlascope_gym.runs.ray_collection import init_local  # noqa: E402
 
 # 1 task x (2 in-distribution + camera + layout), 10-action budget, 32 px: the oracle's.
 SETTINGS = dict(agent="oracle", camera_size=32, max_steps=10, progress=False)

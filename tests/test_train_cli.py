@@ -58,7 +58,7 @@ def test_it_writes_a_loadable_bundle_with_the_alarm(trained):
 
 def test_the_bundle_records_the_agent_without_its_policy_seed():
     from vlascope_gym.agents import ScriptedAgent
-    from vlascope_gym.train import _trained_agent
+    from vlascope_gym.commands.train import _trained_agent
 
     store_agent = {**ScriptedAgent(seed=5).identity, "seed": 5}
     assert _trained_agent(store_agent) == ScriptedAgent(seed=0).identity

@@ -23,6 +23,9 @@ IN_DISTRIBUTION: str = "id"
 CATEGORIES: tuple[str, ...] = (IN_DISTRIBUTION, *SHIFT_TYPES)
 """Every category a rollout can carry: ``"id"`` followed by the shift types."""
 
+LEVELS: tuple[int, ...] = (1, 2, 3, 4, 5)
+"""The protocol's shift levels (``perturb.levels`` says what each means per type)."""
+
 
 def check_shift_type(name: str) -> str:
     """Return ``name`` if it is one of :data:`SHIFT_TYPES`, else raise a ValueError."""

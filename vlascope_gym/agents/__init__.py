@@ -1,7 +1,14 @@
-"""Agents: the protocol, the OpenVLA adapter, the scripted stand-in and TinyVLA.
+"""Agents: the protocol, the factory, the OpenVLA adapter, the scripted stand-in and TinyVLA.
 
-``OpenVLAAgent`` and ``TinyVLA`` need PyTorch and transformers (the ``vla`` extra); they are
-imported on first access, so ``import vlascope_gym.agents`` works without them.
+>>> from vlascope_gym import agents
+>>> agents.available()
+('scripted', 'oracle', 'openvla')
+>>> agent = agents.make("scripted", seed=0)  # doctest: +SKIP
+
+:func:`make` builds an agent by name (:mod:`vlascope_gym.agents.registry`). The agent
+classes are imported on first access: ``ScriptedAgent`` and ``OracleAgent`` load the
+simulator (robosuite), ``OpenVLAAgent`` and ``TinyVLA`` PyTorch and transformers (the
+``vla`` extra), so ``import vlascope_gym.agents`` is light and works without them.
 """
 
 from __future__ import annotations
@@ -10,22 +17,24 @@ import importlib
 from typing import Any
 
 from vlascope_gym.agents.base import AgentStep, VLAAgent
-from vlascope_gym.agents.oracle import OracleAgent
-from vlascope_gym.agents.scripted import ScriptedAgent
+from vlascope_gym.agents.registry import available, describe, make, register
 
-# name -> module, imported on first attribute access (these need torch + transformers).
-_TORCH_EXPORTS = {
+# name -> module, imported on first attribute access.
+_LAZY_EXPORTS = {
+    "OracleAgent": "vlascope_gym.agents.oracle",
+    "ScriptedAgent": "vlascope_gym.agents.scripted",
     "OpenVLAAgent": "vlascope_gym.agents.openvla",
     "TinyVLA": "vlascope_gym.agents.tinyvla",
 }
+_TORCH_MODULES = {"torch", "transformers", "tokenizers", "safetensors"}
 
 
 def __getattr__(name: str) -> Any:
-    if name in _TORCH_EXPORTS:
+    if name in _LAZY_EXPORTS:
         try:
-            module = importlib.import_module(_TORCH_EXPORTS[name])
+            module = importlib.import_module(_LAZY_EXPORTS[name])
         except ImportError as exc:
-            if exc.name not in {"torch", "transformers", "tokenizers", "safetensors"}:
+            if exc.name not in _TORCH_MODULES:
                 raise
             raise ImportError(
                 f"vlascope_gym.agents.{name} needs PyTorch and transformers ({exc.name} is "
@@ -36,7 +45,18 @@ def __getattr__(name: str) -> Any:
 
 
 def __dir__() -> list[str]:
-    return sorted([*globals(), *_TORCH_EXPORTS])
+    return sorted([*globals(), *_LAZY_EXPORTS])
 
 
-__all__ = ["AgentStep", "OpenVLAAgent", "OracleAgent", "ScriptedAgent", "TinyVLA", "VLAAgent"]
+__all__ = [
+    "AgentStep",
+    "OpenVLAAgent",
+    "OracleAgent",
+    "ScriptedAgent",
+    "TinyVLA",
+    "VLAAgent",
+    "available",
+    "describe",
+    "make",
+    "register",
+]

@@ -8,6 +8,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.metrics import roc_auc_score
 
+from vlascope_gym.scoring import metrics
 from vlascope_gym.scoring.rollout import Rollout
 from vlascope_gym.taxonomy import IN_DISTRIBUTION
 
@@ -114,6 +115,30 @@ def cosine_nn_cross_validate(rollouts: Sequence[Rollout]) -> dict:
     s = np.array([scores[r.rollout_id] for r in rollouts])
     auc = float(roc_auc_score(y, s)) if 0 < y.sum() < len(y) else None
     return {"roc_auc": auc, "scores": scores, "n_reference": n_reference}
+
+
+def cosine_nn_loto(z0: np.ndarray, tasks: np.ndarray, categories: np.ndarray) -> dict:
+    """The ID-only cosine 1-NN detector, leave-one-task-out on every initial input.
+
+    Per fold, the reference set is the other tasks' in-distribution ``z0``; the held-out
+    task's inputs (in distribution and shifted) are scored. Pooled ROC-AUC, OOD positive.
+    """
+    is_id = categories == IN_DISTRIBUTION
+    scores = np.empty(len(z0))
+    n_reference = {}
+    for task in np.unique(tasks):
+        ref = z0[(tasks != task) & is_id]
+        test = tasks == task
+        if len(ref) == 0:
+            note = f"undefined: only task {task} has in-distribution rollouts"
+            return {"roc_auc": None, "n": int(len(z0)), "note": note}
+        scores[test] = CosineNearestNeighbourOOD().fit(ref).decision_function(z0[test])
+        n_reference[str(int(task))] = int(len(ref))
+    return {
+        "roc_auc": metrics.roc_auc((~is_id).astype(int), scores),
+        "n": int(len(z0)),
+        "n_reference": n_reference,
+    }
 
 
 def _is_rollouts(X) -> bool:

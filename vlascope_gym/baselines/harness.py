@@ -1,13 +1,13 @@
-"""``vlascope evaluate --baselines ...``: the baselines' options and their run on a store.
+"""The baselines' run on a store, for ``vlascope evaluate --baselines ...``.
 
-:func:`add_arguments` adds the options, :func:`check_arguments` validates them before any
-work starts (a bad name or a missing torch fails at once, with a clear message), and
-:func:`run` retrains the chosen baselines on the store's OOD rollouts with the paper's
-protocol (:func:`~vlascope_gym.baselines.protocol.evaluate_baselines`), adds them to the
-evaluation's results through its extension point
-(:func:`vlascope_gym.report.evaluation.add_baselines`: the baseline table and a line each
-in the ROC-AUC-against-step plot) and times the method's own streaming session on the
-same cases, so the table compares like with like.
+:func:`run` retrains the chosen baselines (:class:`BaselineOptions`; the command's flags
+are parsed in :mod:`vlascope_gym.commands.baseline_options`) on the store's OOD rollouts
+with the paper's protocol (:func:`~vlascope_gym.baselines.protocol.evaluate_baselines`),
+records the protocol in the evaluation's results, times the method's own streaming
+session on the same cases, so the table compares like with like, and returns the
+:class:`~vlascope_gym.baselines.protocol.BaselineReport`. The command then adds it to the
+report (:func:`vlascope_gym.report.evaluation.add_baselines`: the baseline table and a
+line each in the ROC-AUC-against-step plot); this package does not import the report.
 
 The (baseline, seed, fold) fits run in ``--jobs`` forked workers, one thread each. Cost on
 one core (2 GHz Xeon, 140 OOD rollouts of up to 220 steps, d_h = 256), per seed over ten
@@ -19,50 +19,15 @@ budget per baseline, and ``benchmarks/baseline_cost.py`` projects a run on a giv
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from vlascope_gym.baselines.registry import BASELINES, BaselineSpec, parse_baselines
+from vlascope_gym.baselines.registry import BaselineSpec
 
 LATENCY_STEPS = (30, 60)
 CASES_PER_FOLD = 7
 """Rollouts timed per held-out task (70 over ten folds, as the paper's 70 cases)."""
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("baselines (the paper's Table risk_baselines)")
-    g.add_argument(
-        "--baselines",
-        default=None,
-        metavar="NAMES",
-        help="comma-separated baselines to retrain on the same folds and compare: "
-        f"{', '.join(BASELINES)}, or 'all' (default: none)",
-    )
-    g.add_argument(
-        "--baseline-seeds",
-        type=int,
-        nargs="+",
-        default=[0, 1, 2],
-        metavar="SEED",
-        help="seeds of the neural baselines; the table shows mean ± std (default 0 1 2)",
-    )
-    g.add_argument(
-        "--baseline-epochs",
-        type=parse_epochs,
-        default=None,
-        metavar="N|NAME=N,...",
-        help="training epochs of the neural baselines: one N for all, or per baseline, "
-        "e.g. actprobe=100,safe-mlp=50,safe-lstm=5 (unnamed ones keep their default). "
-        "Default: their full budgets, ActProbe 400 with early stopping, SAFE 1000; on a "
-        "CPU those take hours (see docs/benchmark), lower them for a quick comparison",
-    )
-    g.add_argument(
-        "--no-baseline-latency",
-        action="store_true",
-        help="skip the latency columns (they are the only non-deterministic numbers)",
-    )
 
 
 @dataclass(frozen=True)
@@ -74,57 +39,6 @@ class BaselineOptions:
     n_jobs: int = 1
 
 
-def parse_epochs(text: str) -> int | dict[str, int]:
-    """``--baseline-epochs``: ``"50"`` (all neural baselines) or ``"actprobe=100,safe-lstm=5"``."""
-    from vlascope_gym.baselines.registry import NEURAL_BASELINES
-
-    def positive(value: str, what: str) -> int:
-        try:
-            n = int(value)
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise argparse.ArgumentTypeError(f"{what} must be a positive integer, got {value!r}")
-        return n
-
-    if "=" not in text:
-        return positive(text.strip(), "epochs")
-    out: dict[str, int] = {}
-    for item in filter(None, (x.strip() for x in text.split(","))):
-        name, sep, value = item.partition("=")
-        name = name.strip()
-        if not sep or name not in NEURAL_BASELINES:
-            raise argparse.ArgumentTypeError(
-                f"{item!r}: expected NAME=N with NAME one of {', '.join(NEURAL_BASELINES)}"
-            )
-        if name in out:
-            raise argparse.ArgumentTypeError(f"{name} is given twice in {text!r}")
-        out[name] = positive(value.strip(), f"epochs of {name}")
-    return out
-
-
-def check_arguments(args: argparse.Namespace) -> BaselineOptions | None:
-    """The validated options, or None without ``--baselines``; ValueError on bad ones."""
-    if not getattr(args, "baselines", None):
-        return None
-    specs = tuple(parse_baselines(args.baselines))
-    seeds = tuple(args.baseline_seeds)
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"--baseline-seeds repeats a seed: {list(seeds)}")
-    epochs = args.baseline_epochs
-    if isinstance(epochs, str):  # set programmatically rather than through the parser
-        epochs = parse_epochs(epochs)
-    if isinstance(epochs, int) and epochs < 1:
-        raise ValueError(f"--baseline-epochs must be >= 1, got {epochs}")
-    if any(s.neural for s in specs):
-        try:
-            import vlascope_gym.baselines.neural  # noqa: F401
-        except ImportError as err:
-            raise ValueError(str(err)) from None
-    n_jobs = getattr(args, "jobs", 1) or 1
-    return BaselineOptions(specs, seeds, epochs, not args.no_baseline_latency, n_jobs)
-
-
 def run(
     rollouts: Sequence,
     options: BaselineOptions,
@@ -134,9 +48,9 @@ def run(
     method_template=None,
     progress: bool = True,
 ):
-    """Retrain the baselines on ``rollouts``' OOD rollouts and add them to ``results``.
+    """Retrain the baselines on ``rollouts``' OOD rollouts; return their report.
 
-    Besides the table rows, ``results["baseline_protocol"]`` gets the settings, each
+    ``results["baseline_protocol"]`` gets the settings, each
     baseline's per-seed ROC-AUC at the paper's checkpoints and every fold's selection
     record; with latency on and a ``method_template`` (the method's unfitted
     ``VLAScope``), ``results["method_latency_ms"]`` gets the method's streaming latency
@@ -145,7 +59,6 @@ def run(
     """
     from vlascope_gym.baselines.latency import MethodScorer, measure_latency, pick_cases
     from vlascope_gym.baselines.protocol import evaluate_baselines
-    from vlascope_gym.report.evaluation import add_baselines
 
     start = time.perf_counter()
     categories = getattr(rollouts, "categories", None)
@@ -164,7 +77,6 @@ def run(
         progress=progress,
         n_jobs=options.n_jobs,
     )
-    add_baselines(results, report.results.values())
     protocol = report.to_dict()
     for entry in protocol["baselines"].values():
         entry.pop("latency", None)  # timings are in the table rows, not repeated here

@@ -384,7 +384,7 @@ def evaluate_baselines(
     }
     bar = tqdm(total=len(units), desc="baselines", disable=not progress)
     try:
-        outputs = crossfit._parallel_map(_fold_unit, units, n_jobs, bar, shared)
+        outputs = crossfit.parallel_map(_fold_unit, units, n_jobs, bar, shared)
     finally:
         bar.close()
     results: dict[str, BaselineResult] = {}
@@ -424,7 +424,7 @@ def _fold_unit(unit: tuple[int, int, int]):
     """One outer fold of one baseline and seed (run in a worker by :func:`evaluate_baselines`):
     the held-out task's predictions, the selection record and, if asked, the model."""
     i, seed, task = unit
-    sh = crossfit._SHARED
+    sh = crossfit.SHARED
     spec, pool = sh["specs"][i], sh["pool"]
     train = [r for r in pool if r.task_id != task]
     test = [r for r in pool if r.task_id == task]

@@ -66,10 +66,6 @@ class StoreManifest:
         for name in ("agent", "env", "shifts"):
             object.__setattr__(self, name, to_jsonable(dict(getattr(self, name) or {})))
 
-    @property
-    def command_dim(self) -> int:
-        return COMMAND_DIM
-
     def to_dict(self) -> dict[str, Any]:
         return {
             "format": STORE_FORMAT,

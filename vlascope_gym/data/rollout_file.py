@@ -42,12 +42,11 @@ from vlascope_gym.data.errors import InvalidRolloutFile, StoreMismatchError
 from vlascope_gym.data.jsonable import dumps
 from vlascope_gym.data.manifest import COMMAND_DIM, StoreManifest
 from vlascope_gym.scoring.rollout import Rollout
-from vlascope_gym.taxonomy import CATEGORIES
+from vlascope_gym.taxonomy import CATEGORIES, LEVELS
 
 FILE_FORMAT = "vlascope-rollout"
 FILE_FORMAT_VERSION = 1
 SUFFIX = ".h5"
-LEVELS = range(1, 6)
 
 _ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")
 

@@ -1,11 +1,11 @@
 """The numbers of ``vlascope evaluate``: the paper's evaluation, computed from one store.
 
 :func:`run_evaluation` cross-validates the method and its variants (ablations, other
-aggregations) on the same leave-one-task-out folds, runs the ID-only cosine 1-NN OOD
-baseline on the same inputs, calibrates the conformal alarm, and returns a JSON-ready
-``results`` dict with the paper's seven table groups and the data behind every plot.
-Everything in ``results`` is a deterministic function of the store and the settings;
-timings are kept apart (``Evaluation.timing``).
+aggregations) on the same leave-one-task-out folds, runs the OOD baselines it is given
+(``vlascope evaluate``: the ID-only cosine 1-NN) on the same inputs, calibrates the
+conformal alarm, and returns a JSON-ready ``results`` dict with the paper's seven table
+groups and the data behind every plot. Everything in ``results`` is a deterministic
+function of the store and the settings; timings are kept apart (``Evaluation.timing``).
 
 Choices where the paper is silent:
 
@@ -25,13 +25,11 @@ from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from vlascope_gym.baselines.cosine_nn import CosineNearestNeighbourOOD
-from vlascope_gym.scoring import metrics
 from vlascope_gym.scoring.conformal import (
     alarm_scores,
     calibrate_alarm,
@@ -46,7 +44,7 @@ from vlascope_gym.scoring.validation import (
     cross_validate_variants,
     prepare_variants,
 )
-from vlascope_gym.taxonomy import CATEGORIES, IN_DISTRIBUTION, SHIFT_TYPES
+from vlascope_gym.taxonomy import CATEGORIES, SHIFT_TYPES
 
 FORMAT = "vlascope-evaluation"
 FORMAT_VERSION = 1
@@ -180,6 +178,7 @@ def run_evaluation(
     progress: bool = False,
     memory_budget: int | None = None,
     n_jobs: int = 1,
+    ood_baselines: Mapping[str, Callable[[np.ndarray, np.ndarray, np.ndarray], dict]] | None = None,
 ) -> Evaluation:
     """Cross-validate the method and its variants on ``rollouts`` and tabulate the results.
 
@@ -191,6 +190,10 @@ def run_evaluation(
             ``(k_min, 60)``).
         memory_budget: bytes of projected representations held at once.
         n_jobs: worker processes for the independent fits.
+        ood_baselines: OOD detectors to compare, by name: ``f(z0, tasks, categories)``
+            returns the detector's leave-one-task-out entry (``roc_auc``, ``n``, ...) for
+            ``results["ood"][name]`` (``vlascope evaluate`` passes
+            :func:`vlascope_gym.baselines.cosine_nn.cosine_nn_loto` as ``"cosine_nn"``).
     """
     model = VLAScope() if model is None else model
     alarm_steps = tuple(alarm_steps or (model.k_min, 60))
@@ -212,9 +215,11 @@ def run_evaluation(
         **kw,
     )
     timing["cross_validation"] = time.perf_counter() - start - timing["read"]
-    t = time.perf_counter()
-    cosine = cosine_baseline(prep.z0, prep.tasks, prep.categories)
-    timing["cosine_baseline"] = time.perf_counter() - t
+    detectors = {}
+    for name, detect in (ood_baselines or {}).items():
+        t = time.perf_counter()
+        detectors[name] = detect(prep.z0, prep.tasks, prep.categories)
+        timing[f"{name}_baseline"] = time.perf_counter() - t
     method = reports[METHOD]
     results = {
         "format": FORMAT,
@@ -228,7 +233,7 @@ def run_evaluation(
             "alarm": {"alpha": alpha, "steps": list(alarm_steps)},
             "folds": [{k: f[k] for k in ("task_id", "n_train", "n_test")} for f in method.folds],
         },
-        "ood": {**method.ood, "cosine_nn": cosine},
+        "ood": {**method.ood, **detectors},
         "risk": [method.risk_at(k) for k in method.checkpoints],
         "progress": [method.progress_at(f) for f in method.progress_fractions],
         "alarms": alarm_section(method, gated_step),
@@ -245,30 +250,6 @@ def run_evaluation(
 
 
 # -- sections ----------------------------------------------------------------------------
-
-
-def cosine_baseline(z0: np.ndarray, tasks: np.ndarray, categories: np.ndarray) -> dict:
-    """The ID-only cosine 1-NN detector, leave-one-task-out on every initial input.
-
-    Per fold, the reference set is the other tasks' in-distribution ``z0``; the held-out
-    task's inputs (in distribution and shifted) are scored. Pooled ROC-AUC, OOD positive.
-    """
-    is_id = categories == IN_DISTRIBUTION
-    scores = np.empty(len(z0))
-    n_reference = {}
-    for task in np.unique(tasks):
-        ref = z0[(tasks != task) & is_id]
-        test = tasks == task
-        if len(ref) == 0:
-            note = f"undefined: only task {task} has in-distribution rollouts"
-            return {"roc_auc": None, "n": int(len(z0)), "note": note}
-        scores[test] = CosineNearestNeighbourOOD().fit(ref).decision_function(z0[test])
-        n_reference[str(int(task))] = int(len(ref))
-    return {
-        "roc_auc": metrics.roc_auc((~is_id).astype(int), scores),
-        "n": int(len(z0)),
-        "n_reference": n_reference,
-    }
 
 
 def alarm_section(report: CVReport, step: int) -> dict:

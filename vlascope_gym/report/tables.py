@@ -69,21 +69,23 @@ def ood_table(r: dict) -> str:
                 [t.capitalize(), str(p["n"]), pct(p["detection_tpr"]), pct(p["type_accuracy"])]
             )
     per_type = _table(["OOD type", "Rollouts", "Detection TPR (%)", "Type accuracy (%)"], rows)
-    cos = ood["cosine_nn"]
-    refs = sorted(set((cos.get("n_reference") or {}).values()))
-    ref_text = ", ".join(map(str, refs)) or DASH
-    baseline = (
-        f"ID-only cosine 1-nearest-neighbour baseline (1 - max cosine similarity to the "
-        f"training tasks' in-distribution z0, L2-normalised, no text weighting): ROC-AUC "
-        f"**{auc(cos['roc_auc'])}** on the same {cos['n']} held-out initial inputs "
-        f"(reference sets of {ref_text} in-distribution inputs per fold)."
-    )
+    parts = [top, per_type]
+    cos = ood.get("cosine_nn")  # present when the evaluation ran the cosine baseline
+    if cos is not None:
+        refs = sorted(set((cos.get("n_reference") or {}).values()))
+        ref_text = ", ".join(map(str, refs)) or DASH
+        parts.append(
+            f"ID-only cosine 1-nearest-neighbour baseline (1 - max cosine similarity to the "
+            f"training tasks' in-distribution z0, L2-normalised, no text weighting): ROC-AUC "
+            f"**{auc(cos['roc_auc'])}** on the same {cos['n']} held-out initial inputs "
+            f"(reference sets of {ref_text} in-distribution inputs per fold)."
+        )
     counts = (
         f"Detection on all {ood['n_id'] + ood['n_ood']} initial inputs ({ood['n_id']} "
         f"in-distribution, {ood['n_ood']} shifted), gate d(z0) > 0.5; type classification "
         "on the shifted ones, independently of the gate."
     )
-    return "\n\n".join([counts, top, per_type, baseline])
+    return "\n\n".join([counts, *parts])
 
 
 def risk_table(r: dict) -> str:

@@ -165,7 +165,7 @@ class _RiskFit:
 # -- parallel map over forked workers ------------------------------------------------------
 
 # What the workers read: set by the parent right before it forks them (copy-on-write).
-_SHARED: dict = {}
+SHARED: dict = {}
 
 
 def _init_worker() -> None:
@@ -178,11 +178,11 @@ def _call(args):
     return fn(item)
 
 
-def _parallel_map(fn: Callable, items: Sequence, n_jobs: int, bar, shared: dict) -> list:
+def parallel_map(fn: Callable, items: Sequence, n_jobs: int, bar, shared: dict) -> list:
     """``[fn(x) for x in items]`` in order, on ``n_jobs`` forked processes (in-process for
-    one); ``shared`` is what ``fn`` reads from ``_SHARED``."""
-    _SHARED.clear()
-    _SHARED.update(shared)
+    one); ``shared`` is what ``fn`` reads from ``SHARED``."""
+    SHARED.clear()
+    SHARED.update(shared)
     try:
         if n_jobs == 1 or len(items) <= 1:
             out = []
@@ -198,7 +198,7 @@ def _parallel_map(fn: Callable, items: Sequence, n_jobs: int, bar, shared: dict)
                 bar.update()
             return out
     finally:
-        _SHARED.clear()
+        SHARED.clear()
 
 
 # -- the stages ----------------------------------------------------------------------------
@@ -250,14 +250,14 @@ def cross_fit(
     plain = [j for j in jobs if not j.uses_representation]
     bar = tqdm(total=len(jobs), desc="risk fits", disable=not progress)
     shared = {"prep": prep, "jobs": plain, "projected": None, "score_id": score_id}
-    fits = _parallel_map(_risk_job, range(len(plain)), n_jobs, bar, shared)
+    fits = parallel_map(_risk_job, range(len(plain)), n_jobs, bar, shared)
     for job, fit in zip(plain, fits, strict=True):
         done[id(job)] = _assemble(prep, job, fit)
     chunks = _chunks(prep, rep_jobs, score_id, memory_budget)
     for n, chunk in enumerate(chunks, 1):
         projected = _project(prep, chunk, score_id, progress, f"projecting {n}/{len(chunks)}")
         shared = {"prep": prep, "jobs": chunk, "projected": projected, "score_id": score_id}
-        fits = _parallel_map(_risk_job, range(len(chunk)), n_jobs, bar, shared)
+        fits = parallel_map(_risk_job, range(len(chunk)), n_jobs, bar, shared)
         for job, fit in zip(chunk, fits, strict=True):
             done[id(job)] = _assemble(prep, job, fit)
         del projected, shared
@@ -274,14 +274,14 @@ def _inner_rows(prep: PreparedRollouts, tasks) -> np.ndarray:
 
 
 def _inner_job(pair):
-    prep, base = _SHARED["prep"], _SHARED["base"]
+    prep, base = SHARED["prep"], SHARED["base"]
     with convergence_log("VLAScope.fit (inner type classifier)") as caught:
         clf = base._fit_inner_type_classifier(prep, _inner_rows(prep, pair))
     return clf, caught
 
 
 def _characterizer_job(task):
-    prep, base, cache = _SHARED["prep"], _SHARED["base"], _SHARED["cache"]
+    prep, base, cache = SHARED["prep"], SHARED["base"], SHARED["cache"]
     start = time.perf_counter()
     train = np.flatnonzero(prep.tasks != task)
     test = np.flatnonzero(prep.tasks == task)
@@ -308,12 +308,12 @@ def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool, n_jobs: int
     fittable = [p for p in pairs if len(set(prep.categories[_inner_rows(prep, p)])) >= 2]
     bar.update(len(pairs) - len(fittable))
     for pair, (clf, caught) in zip(
-        fittable, _parallel_map(_inner_job, fittable, n_jobs, bar, shared), strict=True
+        fittable, parallel_map(_inner_job, fittable, n_jobs, bar, shared), strict=True
     ):
         cache[_inner_rows(prep, pair).tobytes()] = clf
         inner_caught += caught
     shared = {"prep": prep, "base": base, "cache": cache}
-    folds = _parallel_map(_characterizer_job, tasks.tolist(), n_jobs, bar, shared)
+    folds = parallel_map(_characterizer_job, tasks.tolist(), n_jobs, bar, shared)
     bar.close()
     for fold in folds:
         fold.caught = sorted(set(fold.caught + inner_caught))
@@ -402,8 +402,8 @@ def _project(prep, chunk: list[_Job], score_id: bool, progress: bool, desc: str)
 
 def _risk_job(j: int) -> _RiskFit:
     """Fit job ``j``'s risk classifier and score its held-out rollouts (in a worker)."""
-    prep, job, score_id = _SHARED["prep"], _SHARED["jobs"][j], _SHARED["score_id"]
-    projected = _SHARED["projected"][j] if _SHARED["projected"] is not None else None
+    prep, job, score_id = SHARED["prep"], SHARED["jobs"][j], SHARED["score_id"]
+    projected = SHARED["projected"][j] if SHARED["projected"] is not None else None
     start = time.perf_counter()
     model, fold = job.model, job.fold
     with convergence_log("VLAScope.fit") as caught:

@@ -87,10 +87,10 @@ def setup(command: str, args: argparse.Namespace) -> Setup:
     Raises:
         InputError: (or ValueError) naming the bad option or what is wrong with DATA.
     """
+    from vlascope_gym.commands.store_checks import InputError, describe_skipped, open_store
     from vlascope_gym.scoring import VLAScope
     from vlascope_gym.scoring.conformal import check_alpha, check_steps
     from vlascope_gym.scoring.crossfit import check_n_jobs
-    from vlascope_gym.store_input import InputError, describe_skipped, open_store
 
     model = VLAScope(n_components=args.n_components, random_state=args.seed)
     check_n_jobs(args.jobs)
@@ -111,7 +111,7 @@ def fit_on_store(s: Setup, work: Callable[[Any], Any]) -> Any:
     restarts. Returns ``work``'s result; raises InputError/ValueError for bad input."""
     from sklearn.exceptions import ConvergenceWarning
 
-    from vlascope_gym.store_input import (
+    from vlascope_gym.commands.store_checks import (
         MIN_TASKS_CV,
         StoreSummary,
         check_fittable,
@@ -128,8 +128,17 @@ def fit_on_store(s: Setup, work: Callable[[Any], Any]) -> Any:
             warnings.simplefilter("always", ConvergenceWarning)
             result = work(ds)
         s.dataset = ds
-        for note in sorted({str(w.message).split(" (also")[0] for w in caught}):
+        for note in sorted({_convergence_note(w.message) for w in caught}):
             s.warn(note)
         return result
 
     return skipping_damaged(s.dataset, attempt, s.warn, s.skipped)
+
+
+def _convergence_note(message: Warning | str) -> str:
+    """One line of a fit's convergence warning: its parts when the fit gathered them
+    (:class:`~vlascope_gym.scoring.model.FitConvergenceWarning`), else its text."""
+    notes = getattr(message, "notes", None)
+    if notes is None:
+        return str(message)
+    return f"{message.where}: {'; '.join(notes)}"

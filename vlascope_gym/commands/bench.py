@@ -26,7 +26,7 @@ __all__ = ["add_arguments", "benchmarks_dir", "list_benchmarks", "run"]
 
 def benchmarks_dir() -> Path | None:
     """The checkout's ``benchmarks/`` folder, or None for a non-editable install."""
-    folder = Path(__file__).resolve().parents[1] / "benchmarks"
+    folder = Path(__file__).resolve().parents[2] / "benchmarks"
     return folder if folder.is_dir() else None
 
 

@@ -27,12 +27,11 @@ import argparse
 import json
 from pathlib import Path
 
-from vlascope_gym import store_commands
-from vlascope_gym.baselines import harness as baseline_harness
+from vlascope_gym.commands import baseline_options, fitting
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    store_commands.add_arguments(parser, "report directory to write", "REPORT")
+    fitting.add_arguments(parser, "report directory to write", "REPORT")
     parser.add_argument(
         "--memory-budget-mb",
         type=int,
@@ -47,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="Markdown to put at the top of report.md (e.g. how the data was collected)",
     )
-    baseline_harness.add_arguments(parser)
+    baseline_options.add_arguments(parser)
 
 
 def holds_report(path: Path) -> bool:
@@ -90,18 +89,20 @@ def write_report(out: Path, ev, header: str = "") -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vlascope_gym.atomic import check_target
+    from vlascope_gym.baselines import harness
+    from vlascope_gym.baselines.cosine_nn import cosine_nn_loto
+    from vlascope_gym.commands.store_checks import InputError
     from vlascope_gym.report import evaluation, tables
-    from vlascope_gym.store_input import InputError
 
     try:
-        s = store_commands.setup("evaluate", args)
+        s = fitting.setup("evaluate", args)
         if args.memory_budget_mb < 1:
             raise InputError(f"--memory-budget-mb must be >= 1, got {args.memory_budget_mb}")
         header = args.header.read_text() if args.header is not None else ""
-        baselines = baseline_harness.check_arguments(args)
+        baselines = baseline_options.check_arguments(args)
         check_target(args.out, holds_report, "report")  # before hours of work, not after
     except (InputError, ValueError, OSError) as err:
-        return store_commands.fail("evaluate", str(err))
+        return fitting.fail("evaluate", str(err))
 
     def work(ds):
         ev = evaluation.run_evaluation(
@@ -112,13 +113,15 @@ def run(args: argparse.Namespace) -> int:
             progress=True,
             memory_budget=args.memory_budget_mb << 20,
             n_jobs=args.jobs,
+            ood_baselines={"cosine_nn": cosine_nn_loto},
         )
         if baselines is not None:
-            baseline_harness.run(ds, baselines, ev.results, ev.timing, method_template=s.model)
+            report = harness.run(ds, baselines, ev.results, ev.timing, method_template=s.model)
+            evaluation.add_baselines(ev.results, report.results.values())
         return ev
 
     try:
-        ev = store_commands.fit_on_store(s, work)
+        ev = fitting.fit_on_store(s, work)
     except (InputError, ValueError) as err:
         return s.fail(str(err))
     ds = s.dataset

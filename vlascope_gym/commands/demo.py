@@ -32,7 +32,8 @@ CHECKPOINTS = (10, 30, 60)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vlascope_gym.collect import count, parse_tasks, parse_types, positive_int
+    from vlascope_gym import agents
+    from vlascope_gym.commands.options import count, parse_tasks, parse_types, positive_int
 
     parser.add_argument(
         "--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default ./{DEFAULT_OUT})"
@@ -70,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--agent",
-        choices=("scripted", "oracle"),
+        choices=[n for n in agents.available() if not agents.registry.entry(n).required],
         default="scripted",
         help="the policy (the oracle needs a bundle trained on its rollouts)",
     )
@@ -78,110 +79,67 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _agent_mismatch(recorded: Any, name: str, seed: int) -> list[str]:
     """How the demo's agent differs from the one the bundle records (empty: it matches)."""
+    from vlascope_gym import agents
     from vlascope_gym.agents.base import identity_mismatch
 
     if not isinstance(recorded, dict):
         return []
-    if name == "oracle":
-        from vlascope_gym.agents.oracle import oracle_identity
-
-        return identity_mismatch(recorded, oracle_identity())
-    from vlascope_gym.agents.scripted import ScriptedAgent
-
-    return identity_mismatch(recorded, ScriptedAgent(seed=seed).identity)
-
-
-def _make_agent(name: str, env: Any, seed: int):
-    if name == "oracle":
-        from vlascope_gym.agents.oracle import OracleAgent
-
-        return OracleAgent(env)
-    from vlascope_gym.agents.scripted import ScriptedAgent
-
-    return ScriptedAgent(seed=seed)
+    config = agents.registry.select_options(name, seed=seed)
+    return identity_mismatch(recorded, agents.describe(name, **config))
 
 
 class _EpisodeRunner:
     """Runs episode specs under RiskMonitorWrapper, keeping one scene env alive at a time."""
 
     def __init__(self, bundle: str, agent: str, camera_size: int, max_steps: int, seed: int):
-        from vlascope_gym import scoring
+        from vlascope_gym import agents, scoring
+        from vlascope_gym.runs.episode import SceneCache
 
         self.scorer = scoring.load(bundle)
         self.alarm = "conformal" if "alarm" in self.scorer.manifest else None
-        self.agent, self.camera_size = agent, camera_size
-        self.max_steps, self.seed = max_steps, seed
-        self.task_id: int | None = None
-        self.env = self.policy = None
-
-    def _scene(self, task_id: int):
-        import gymnasium as gym
-
-        if task_id != self.task_id:
-            self.close()
-            self.env = gym.make(
-                "vlascope/LiberoSpatial-v0",
-                task_id=task_id,
-                camera_size=self.camera_size,
-                max_steps=self.max_steps,
-            )
-            self.policy = _make_agent(self.agent, self.env, self.seed)
-            self.task_id = task_id
-        return self.env, self.policy
+        self.scenes = SceneCache(
+            agent,
+            agents.registry.select_options(agent, seed=seed),
+            keep=1,
+            camera_size=camera_size,
+            max_steps=max_steps,
+        )
 
     def __call__(self, spec) -> dict:
+        from vlascope_gym.runs.episode import run_episode
         from vlascope_gym.wrappers import RiskMonitorWrapper
 
-        base, policy = self._scene(spec.task_id)
-        shifted = spec.wrap(base)
-        env = RiskMonitorWrapper(shifted, agent=policy, scorer=self.scorer, alarm=self.alarm)
-        obs, info = env.reset(**spec.reset_kwargs())
-        policy.reset()
-        record = {
+        env, policy = self.scenes.get(spec.task_id)
+        risks: list[float] = []
+        alarm_step: list[int] = []
+
+        def monitor(shifted):
+            return RiskMonitorWrapper(shifted, agent=policy, scorer=self.scorer, alarm=self.alarm)
+
+        def on_step(_, info) -> None:
+            risks.append(info["failure_risk"])
+            if info["alarm"] and not alarm_step:
+                alarm_step.append(info["risk_step"])
+
+        end = run_episode(env, policy, spec, wrap=monitor, on_step=on_step)
+        obs, info = end.reset_obs, end.info
+        return {
             "task_id": spec.task_id,
-            "shift": info["shift"]["type"],
-            "level": info["shift"].get("level"),
+            "shift": end.reset_info["shift"]["type"],
+            "level": end.reset_info["shift"].get("level"),
             "instruction": obs["instruction"],
             "first_frame": obs["agentview_image"][::-1].copy(),  # upright
-            "risks": [],
-            "alarm_step": None,
+            "risks": risks,
+            "alarm_step": alarm_step[0] if alarm_step else None,
+            "ood_score": info["ood_score"],
+            "ood_type": info["ood_type"],
+            "ood_gate": info["ood_gate"],
+            "success": bool(info["success"]),
+            "T": info["risk_step"],
         }
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy.act(obs).action)
-            done = terminated or truncated
-            record["risks"].append(info["failure_risk"])
-            if info["alarm"] and record["alarm_step"] is None:
-                record["alarm_step"] = info["risk_step"]
-        if hasattr(shifted, "detach"):  # the next episode reuses the scene env unshifted
-            shifted.detach()
-        record.update(
-            ood_score=info["ood_score"],
-            ood_type=info["ood_type"],
-            ood_gate=info["ood_gate"],
-            success=bool(info["success"]),
-            T=info["risk_step"],
-        )
-        return record
 
     def close(self) -> None:
-        if self.env is not None:
-            self.env.close()
-        self.env = self.policy = self.task_id = None
-
-
-_RUNNER: _EpisodeRunner | None = None
-
-
-def _init_worker(*config) -> None:
-    global _RUNNER
-    import vlascope_gym  # noqa: F401  (registers the env id in this process)
-
-    _RUNNER = _EpisodeRunner(*config)
-
-
-def _run_in_worker(spec) -> dict:
-    return _RUNNER(spec)
+        self.scenes.close()
 
 
 def run_episodes(
@@ -201,35 +159,27 @@ def run_episodes(
     builds its own scene); every episode depends only on its spec, so the records are the
     same whatever the worker count.
     """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
     from tqdm.auto import tqdm
 
     config = (str(bundle), agent, camera_size, max_steps, seed)
     bar = tqdm(total=len(specs), desc="episodes", unit="episode", disable=not progress)
     records: list[dict | None] = [None] * len(specs)
+
+    def done(i: int, record: dict) -> None:
+        records[i] = record
+        bar.update()
+
     if workers <= 1 or len(specs) <= 1:
         runner = _EpisodeRunner(*config)
         try:
             for i, spec in enumerate(specs):
-                records[i] = runner(spec)
-                bar.update()
+                done(i, runner(spec))
         finally:
             runner.close()
     else:
-        # Specs of one task stay together in submission order, so workers reuse scenes.
-        from vlascope_gym.envs.rendering import set_gl_threads
+        from vlascope_gym.runs.pool import run_in_processes
 
-        set_gl_threads(workers)  # the workers inherit it: llvmpipe threads share the cores
-        context = multiprocessing.get_context("spawn")  # robosuite's GL state is not fork-safe
-        with ProcessPoolExecutor(
-            min(workers, len(specs)), mp_context=context, initializer=_init_worker, initargs=config
-        ) as pool:
-            futures = {pool.submit(_run_in_worker, spec): i for i, spec in enumerate(specs)}
-            for future in as_completed(futures):
-                records[futures[future]] = future.result()
-                bar.update()
+        run_in_processes(_EpisodeRunner, config, specs, min(workers, len(specs)), done)
     bar.close()
     return records
 
@@ -386,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
 
     import vlascope_gym  # noqa: F401  (registers the env id)
     from vlascope_gym import scoring
-    from vlascope_gym.cli import UsageError
+    from vlascope_gym.commands import UsageError
     from vlascope_gym.perturb import ShiftSampler
 
     start = time.monotonic()

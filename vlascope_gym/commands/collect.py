@@ -24,128 +24,29 @@ needed; resume and --shard mean the same. An episode whose actor dies is retried
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
-__all__ = [
-    "add_arguments",
-    "bounded_int",
-    "count",
-    "gpu_share",
-    "parse_shard",
-    "parse_tasks",
-    "parse_types",
-    "positive_int",
-    "run",
-]
+from vlascope_gym.commands.options import (
+    bounded_int,
+    count,
+    gpu_share,
+    parse_shard,
+    parse_tasks,
+    parse_types,
+    positive_int,
+)
+
+__all__ = ["add_arguments", "run"]
 
 DEFAULT_OUT = Path("vlascope_out") / "rollouts"
-# vlascope_gym.data.collection.AGENTS, spelled out: importing the data package here would
-# load h5py and the scoring stack on every `vlascope --help`.
-AGENT_CHOICES = ("scripted", "oracle", "openvla")
-
-
-def parse_tasks(text: str) -> list[int]:
-    """``"0-9"``, ``"0,3,5"`` or ``"0-4,7"`` to a sorted list of distinct task ids (0-9)."""
-    from vlascope_gym.envs import LIBERO_SPATIAL_TASKS
-
-    valid = {t.task_id for t in LIBERO_SPATIAL_TASKS}
-    tasks: set[int] = set()
-    for part in str(text).split(","):
-        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
-        if not m or (m[2] is not None and int(m[2]) < int(m[1])):
-            raise argparse.ArgumentTypeError(
-                f"tasks must be ids or ranges like 0-9, 0,3,5 or 0-4,7; got {text!r}"
-            )
-        tasks.update(range(int(m[1]), int(m[2] or m[1]) + 1))
-    if not tasks <= valid:
-        bad = sorted(tasks - valid)
-        shown = ", ".join(map(str, bad[:3])) + (
-            f", ... ({len(bad)} in all)" if len(bad) > 3 else ""
-        )
-        raise argparse.ArgumentTypeError(
-            f"task ids must be in {min(valid)}-{max(valid)} (the built-in scene's "
-            f"{len(valid)} LIBERO-Spatial tasks); {text!r} has {shown}"
-        )
-    return sorted(tasks)
-
-
-def bounded_int(low: int, high: int, what: str):
-    """An argparse ``type`` that takes an int in ``[low, high]`` and names the range."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{what} must be an int in {low}-{high}; got {text!r}")
-        return value
-
-    return parse
-
-
-def parse_shard(text: str) -> tuple[int, int]:
-    """``"I/N"`` (I counts from 1) to ``(I, N)``."""
-    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", str(text))
-    if not m or not 1 <= int(m[1]) <= int(m[2]):
-        raise argparse.ArgumentTypeError(
-            f"shard must be I/N with 1 <= I <= N (e.g. 1/4 for the first of four); got {text!r}"
-        )
-    return int(m[1]), int(m[2])
-
-
-def parse_types(text: str) -> tuple[str, ...]:
-    """``"camera,light"`` to shift types in the package order; ``"all"`` for every one."""
-    from vlascope_gym.taxonomy import SHIFT_TYPES
-
-    if str(text).strip() == "all":
-        return SHIFT_TYPES
-    names = [t.strip() for t in str(text).split(",") if t.strip()]
-    unknown = [t for t in names if t not in SHIFT_TYPES]
-    if not names or unknown:
-        raise argparse.ArgumentTypeError(
-            f"types must be 'all' or a comma-separated list of {', '.join(SHIFT_TYPES)}; "
-            f"got {text!r}"
-        )
-    return tuple(t for t in SHIFT_TYPES if t in names)
-
-
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an int >= 1; got {text!r}")
-    return value
-
-
-def gpu_share(text: str) -> float:
-    """A GPU count per actor in 0-16; fractions share a GPU (0.5: two actors each)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0 <= value <= 16:  # also false for nan
-        raise argparse.ArgumentTypeError(
-            f"expected a number of GPUs in 0-16 (e.g. 1, or 0.5 to share one); got {text!r}"
-        )
-    return value
-
-
-def count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an int >= 0; got {text!r}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--agent", choices=AGENT_CHOICES, default="scripted", help="the policy")
+    from vlascope_gym import agents  # light: the registry, no agent module
+
+    parser.add_argument(
+        "--agent", choices=agents.available(), default="scripted", help="the policy"
+    )
     parser.add_argument(
         "--checkpoint", type=Path, help="OpenVLA or TinyVLA checkpoint directory (--agent openvla)"
     )
@@ -213,15 +114,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vlascope_gym.cli import UsageError
+    from vlascope_gym import agents
+    from vlascope_gym.commands import UsageError
 
-    if args.agent == "openvla" and args.checkpoint is None:
+    takes = [n for n in agents.available() if "checkpoint" in agents.registry.options(n)]
+    agent = agents.registry.entry(args.agent)
+    if "checkpoint" in agent.required and args.checkpoint is None:
         raise UsageError(
-            "--agent openvla needs --checkpoint PATH: a local OpenVLA checkpoint directory, "
-            "or a TinyVLA one made by TinyVLA(...).save_pretrained(PATH)"
+            f"--agent {args.agent} needs --checkpoint PATH: a local OpenVLA checkpoint "
+            "directory, or a TinyVLA one made by TinyVLA(...).save_pretrained(PATH)"
         )
-    if args.agent != "openvla" and args.checkpoint is not None:
-        raise UsageError(f"--checkpoint is for --agent openvla, not --agent {args.agent}")
+    if args.agent not in takes and args.checkpoint is not None:
+        raise UsageError(
+            f"--checkpoint is for --agent {' or '.join(takes)}, not --agent {args.agent}"
+        )
     if args.ray is None and args.gpus_per_worker:
         raise UsageError("--gpus-per-worker is for --ray; local workers use the GPU they see")
     if args.ray is not None:
@@ -235,9 +141,9 @@ def run(args: argparse.Namespace) -> int:
                 '(or pip install -e ".[ray]" in a checkout)'
             )
 
-    from vlascope_gym.data.collection import collect, rollout_id, summary_table
     from vlascope_gym.data.errors import StoreMismatchError
     from vlascope_gym.perturb import ShiftSampler
+    from vlascope_gym.runs.collection import collect, rollout_id, summary_table
 
     protocol = ShiftSampler(
         args.tasks,

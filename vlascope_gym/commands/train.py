@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import argparse
 
-from vlascope_gym import store_commands
+from vlascope_gym.commands import fitting
 
 _STAGES = ("cross-validating for the alarm", "fitting on every task", "exporting the bundle")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    store_commands.add_arguments(parser, "bundle directory to write", "MODELS")
+    fitting.add_arguments(parser, "bundle directory to write", "MODELS")
 
 
 def _percent(a: int, b: int) -> str:
@@ -46,16 +46,16 @@ def run(args: argparse.Namespace) -> int:
 
     from vlascope_gym import scoring
     from vlascope_gym.atomic import check_target
+    from vlascope_gym.commands.store_checks import InputError
     from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
     from vlascope_gym.scoring.export import holds_bundle
-    from vlascope_gym.store_input import InputError
 
     try:
-        s = store_commands.setup("train", args)
+        s = fitting.setup("train", args)
         # Refused now, not after the fit: --out must be new, empty or a bundle.
         check_target(args.out, holds_bundle, "bundle")
     except (InputError, ValueError) as err:
-        return store_commands.fail("train", str(err))
+        return fitting.fail("train", str(err))
     model = s.model
 
     def work(ds):
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         return cv, fitted, stages
 
     try:
-        cv, fitted, stages = store_commands.fit_on_store(s, work)
+        cv, fitted, stages = fitting.fit_on_store(s, work)
     except (InputError, ValueError) as err:
         return s.fail(str(err))
 

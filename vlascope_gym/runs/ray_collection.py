@@ -1,10 +1,10 @@
 """Collecting a rollout store on a Ray cluster: long-lived actors play, the driver writes.
 
 ``collect(..., ray="HEAD:6379")`` (``vlascope collect --ray HEAD:6379``) runs the pending
-episodes of :func:`~vlascope_gym.data.collection.collect` on Ray actors instead of local
+episodes of :func:`~vlascope_gym.runs.collection.collect` on Ray actors instead of local
 processes. Importing this module imports Ray; nothing else in the package does.
 
-- Each actor is one :class:`~vlascope_gym.data.collection.EpisodeRunner` kept for the whole run,
+- Each actor is one :class:`~vlascope_gym.runs.collection.EpisodeRunner` kept for the whole run,
   the same episode runner as the local pool: its scene envs (with their render contexts) and
   its agent (a VLA loaded once, on the actor's GPU with ``gpus_per_worker``) stay warm
   across episodes. Episodes are handed out one at a time, in the protocol's order (by task),
@@ -38,8 +38,8 @@ from typing import Any
 import ray
 from ray.exceptions import RayActorError
 
-from vlascope_gym.data.collection import CollectConfig, EpisodeResult, EpisodeRunner, rollout_id
 from vlascope_gym.data.writer import RolloutWriter
+from vlascope_gym.runs.collection import CollectConfig, EpisodeResult, EpisodeRunner, rollout_id
 
 __all__ = ["CollectActor", "check_ray_options", "init_local", "run_on_ray", "store_writer"]
 

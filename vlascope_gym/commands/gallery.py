@@ -14,7 +14,7 @@ import textwrap
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from vlascope_gym.collect import bounded_int
+    from vlascope_gym.commands.options import bounded_int
 
     parser.add_argument("--task", type=_task, default=0, help="LIBERO-Spatial task id, 0-9")
     parser.add_argument("--out", type=_png_path, default="gallery.png", help="PNG file to write")
@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _task(text: str) -> int:
-    from vlascope_gym.collect import parse_tasks
+    from vlascope_gym.commands.options import parse_tasks
 
     if not str(text).strip().isdigit():
         raise argparse.ArgumentTypeError(f"--task must be one task id, e.g. 3; got {text!r}")
@@ -39,7 +39,7 @@ def _task(text: str) -> int:
 
 
 def _init_state(text: str) -> int:
-    from vlascope_gym.collect import bounded_int
+    from vlascope_gym.commands.options import bounded_int
     from vlascope_gym.envs.tasks import NUM_INIT_STATES
 
     return bounded_int(0, NUM_INIT_STATES - 1, "--init-state")(text)

@@ -227,3 +227,13 @@ def test_kill_9_then_resume_with_other_workers_gives_the_same_store(reference, t
         assert (o.success, o.T, o.instruction) == (r.success, r.T, r.instruction)
         for name in ("z0", "commands", "actions", "representations"):
             np.testing.assert_array_equal(getattr(o, name), getattr(r, name), err_msg=rid)
+
+
+def test_the_old_collection_path_still_works_with_a_deprecation_warning():
+    import vlascope_gym.data.collection as old
+    from vlascope_gym import runs
+
+    with pytest.warns(DeprecationWarning, match="moved to vlascope_gym.runs.collection.collect"):
+        assert old.collect is runs.collect
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        old.nope  # noqa: B018

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-LEVELS: tuple[int, ...] = (1, 2, 3, 4, 5)
+from vlascope_gym.taxonomy import LEVELS
 
 
 def check_level(level: object) -> int:

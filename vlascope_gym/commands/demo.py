@@ -35,40 +35,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from vlascope_gym import agents
     from vlascope_gym.commands.options import count, parse_tasks, parse_types, positive_int
 
+    # HelpFormatter appends each default to its help line.
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+    parser.add_argument("--tasks", type=parse_tasks, default=DEFAULT_TASKS, help="task ids")
     parser.add_argument(
-        "--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default ./{DEFAULT_OUT})"
+        "--types", type=parse_types, default=DEFAULT_TYPES, help="shift types, one episode each"
     )
-    parser.add_argument(
-        "--tasks", type=parse_tasks, default=DEFAULT_TASKS, help=f"tasks (default {DEFAULT_TASKS})"
-    )
-    parser.add_argument(
-        "--types",
-        type=parse_types,
-        default=DEFAULT_TYPES,
-        help=f"shift types, one episode each per task (default {DEFAULT_TYPES})",
-    )
-    parser.add_argument(
-        "--id-episodes", type=count, default=1, help="in-distribution episodes per task (default 1)"
-    )
-    parser.add_argument(
-        "--seed", type=int, default=DEMO_SEED, help=f"protocol seed (default {DEMO_SEED})"
-    )
+    parser.add_argument("--id-episodes", type=count, default=1, help="ID episodes per task")
+    parser.add_argument("--seed", type=count, default=DEMO_SEED, help="protocol seed")
     parser.add_argument(
         "--camera-size",
-        type=int,
-        default=CAMERA_SIZE,
-        help=f"render size; the built-in bundle's is {CAMERA_SIZE}",
-    )
-    parser.add_argument("--max-steps", type=int, default=220, help="action budget (default 220)")
-    parser.add_argument(
-        "--workers",
         type=positive_int,
-        default=2,
-        help="episodes run in this many processes (default 2)",
+        default=CAMERA_SIZE,
+        help="render size in px (the built-in bundle's rollouts were rendered at it)",
     )
-    parser.add_argument(
-        "--bundle", default="builtin", help="a bundle directory (default: the built-in one)"
-    )
+    parser.add_argument("--max-steps", type=positive_int, default=220, help="action budget")
+    parser.add_argument("--workers", type=positive_int, default=2, help="processes for episodes")
+    parser.add_argument("--bundle", default="builtin", help="a bundle directory, or builtin")
     parser.add_argument(
         "--agent",
         choices=[n for n in agents.available() if not agents.registry.entry(n).required],

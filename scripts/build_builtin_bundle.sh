@@ -9,7 +9,7 @@
 #   scripts/build_builtin_bundle.sh [DATA]     (DATA default: vlascope_out/benchmark)
 #   WORKERS=2 scripts/build_builtin_bundle.sh  (collection processes; default 2)
 #
-# The camera size must stay the demo's (vlascope_gym/demo.py, CAMERA_SIZE).
+# The camera size must stay the demo's (vlascope_gym/commands/demo.py, CAMERA_SIZE).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA="${1:-vlascope_out/benchmark}"

@@ -9,7 +9,6 @@ env again, so that the next episode on the same env starts unshifted.
 agents across episodes, since building a scene costs seconds.
 
 Example:
-    >>> from vlascope_gym import agents
     >>> from vlascope_gym.perturb import EpisodeSpec
     >>> scenes = SceneCache("scripted", {"seed": 0}, camera_size=64)   # doctest: +SKIP
     >>> spec = EpisodeSpec(task_id=0, init_state_id=0, type="camera", level=2, seed=7)
@@ -103,6 +102,8 @@ class SceneCache:
     ):
         from vlascope_gym import agents
 
+        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
+            raise ValueError(f"keep must be an int >= 1 (scene envs kept), got {keep!r}")
         self.entry = agents.registry.entry(agent)
         self.agent_config = dict(agent_config or {})
         self.keep, self.env_kwargs = keep, env_kwargs

@@ -44,7 +44,7 @@ __all__ = [
 from vlascope_gym.agents.registry import available as _available_agents
 from vlascope_gym.runs.episode import ENV_ID, SceneCache, run_episode
 
-AGENTS = _available_agents()  # the registered agents (vlascope_gym.agents.available())
+AGENTS = _available_agents()  # the agents registered at import; agents.available() is current
 _ENVS_PER_WORKER = 2  # scene envs a worker keeps (the protocol is ordered by task)
 
 

@@ -322,3 +322,39 @@ def test_scorer_alarm_is_the_manifests_entry(bundle, scorer, tmp_path):
     assert isinstance(alarm, ConformalThreshold) and alarm.threshold_ == 0.8
     env = RiskMonitorWrapper(gym.make("Pendulum-v1"), scorer=copy, alarm="conformal")
     assert env.alarm_threshold == 0.8 and env.alarm_steps == (12, 30)
+
+
+# -- the recorder over the monitor: one step, read once by each through read_step ------------
+
+
+def test_recorder_over_monitor_with_agent_steps_as_actions(tmp_path):
+    from test_recorder import PointReach, TinyAgent
+
+    from vlascope_gym.data import RolloutDataset
+    from vlascope_gym.wrappers import RolloutRecorder
+
+    agent = TinyAgent()
+    train = scoring.make_synthetic_rollouts(
+        n_tasks=3, n_id=3, n_ood=3, d_model=3, d_h=agent.d_h, budget=30, seed=2
+    )
+    scorer = scoring.VLAScope(n_components=3).fit(train)
+    monitor = RiskMonitorWrapper(PointReach(max_steps=15), agent=agent, scorer=scorer, gate=False)
+    env = RolloutRecorder(monitor, agent=agent, path=tmp_path, instruction="reach")
+    obs, _ = env.reset(seed=0, options={"rollout_id": "both"})
+    agent.reset()
+    sent, done = [], False
+    while not done:
+        step = agent.act(obs)
+        sent.append(step.action)
+        obs, _, term, trunc, info = env.step(step)  # the AgentStep itself, as in vector envs
+        done = term or trunc
+    r = RolloutDataset(tmp_path)[0]
+    assert r.T == len(sent) == info["risk_step"] == monitor.session.step
+    np.testing.assert_array_equal(r.actions, np.stack(sent))  # the env action, recorded
+    with pytest.raises(RuntimeError, match="RolloutRecorder: agent.last_step did not change"):
+        env.reset(seed=1)
+        agent.reset()
+        first = agent.act(obs)
+        env.step(first)
+        env.step(first)  # the same step twice: refused by the recorder, the env did not move
+    assert env.unwrapped.k == 1 and monitor.risk_step == 1

@@ -394,7 +394,7 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
         if self.sim._render_context_offscreen is None:
             from robosuite.utils.binding_utils import MjRenderContextOffscreen
 
-            # The model's render settings (buffer size, no multisampling, shadow map) were
+            # The model's render settings (buffer size, multisampling, shadow map) were
             # set before it was compiled (vlascope_gym.envs.rendering).
             context = MjRenderContextOffscreen(
                 self.sim, device_id=self.suite_env.render_gpu_device_id

@@ -34,10 +34,21 @@ __all__ = [
 
 OFFSCREEN_SAMPLES = 4
 """Multisamples of the offscreen buffer: robosuite's 4x, which every stored frame and the
-built-in bundle's training data were drawn with. Without it the frames are aliased enough to
-change what the agents perceive (the scripted agent found the stove's glass as an extra bowl
-in 14 of 60 in-distribution first frames at 128 and 256 px, 0 of 60 with it), for about a
-fifth of a fast step."""
+built-in bundle's training data were drawn with. It doubles the cost of a software-rasterised
+frame (a fast 256 px frame: 71 against 28 ms of one core's time), but what replaces it was
+measured to change what the scripted agent perceives (60 in-distribution first frames at
+256 px, 10 tasks x 6 initial states, against ``"full"``):
+
+- no anti-aliasing: edge pixels are all or nothing instead of blended, so dark silhouettes
+  grow (bowls by 31 px of about 800 and 1 px in apparent width: their estimated positions move
+  by 1.5 mm on average and up to 32 mm), a sub-pixel rim disappears and the stove's glass
+  shows as an extra bowl in 13 of the 60; 95/100 in-distribution successes against 98/100,
+  the three new failures all in task 5 (the bowl on the ramekin);
+- drawing larger and averaging down to 256 (288-352 px; on one core a 384 x 256 frame took
+  31 ms, a 512 px one 48 ms, against 28 ms for 256 px without anti-aliasing): the
+  perception's biases vanish (0.6-0.8 mm), but the frames differ from ``"full"`` by 2.3-2.5
+  grey levels per pixel (the textures are averaged too), against 0.7 with 4x.
+"""
 
 
 def shadow_size(frame_size: int) -> int:

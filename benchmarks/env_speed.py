@@ -6,8 +6,10 @@ state: ``--repeats`` runs of ``--steps`` steps, the configurations interleaved s
 (one step of each in turn), so that a busy machine's load, which drifts by the second, slows
 them alike. Reported: the median time of a step of each (over all its steps) and its ratio
 to the rendering-off configuration with distractors (the baseline, measured in the same run).
-The distractor rows give the cost of keeping robosuite's six objects parked in the model; the
-last lines give the issue's two ratios: the fast 256 px step over the rendering-off step, and
+The distractor rows give the cost of keeping robosuite's six objects parked in the model, the
+controller row the cost of robosuite's own controller substep (``fast_control=False``, same
+trajectories as the scene's :class:`~vlascope_gym.envs.control.FastArmControl`); the last
+lines give the issue's two ratios: the fast 256 px step over the rendering-off step, and
 the full 256 px step over the fast one.
 
     python benchmarks/env_speed.py [--task 0] [--steps 60] [--repeats 5] [--json F]
@@ -28,6 +30,7 @@ import vlascope_gym  # noqa: F401  (registers the env id)
 
 CONFIGS = {
     "rendering off": {"camera_size": None},
+    "rendering off, robosuite's controller path": {"camera_size": None, "fast_control": False},
     "rendering off, no distractors": {"camera_size": None, "distractors": ()},
     "128 px, fast": {"camera_size": 128},
     "256 px, fast": {"camera_size": 256},
@@ -59,10 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps and --repeats must be at least 1")
 
-    envs = {
-        name: gym.make("vlascope/LiberoSpatial-v0", task_id=args.task, max_steps=10**6, **kw)
-        for name, kw in CONFIGS.items()
-    }
+    envs = {}
+    for name, kw in CONFIGS.items():
+        kw = dict(kw)
+        fast_control = kw.pop("fast_control", True)
+        env = gym.make("vlascope/LiberoSpatial-v0", task_id=args.task, max_steps=10**6, **kw)
+        env.unwrapped.scene.fast_control = fast_control  # applies from the next reset
+        envs[name] = env
     times: dict[str, list[float]] = {name: [] for name in CONFIGS}
     for _ in tqdm(range(args.repeats), desc="runs", unit="run"):
         _run(envs, args.steps, times)
@@ -85,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nbaseline: {BASELINE}; task {args.task}; {args.steps} steps per run")
     print(f"256 px fast step / rendering-off step: {fast_over_off:.2f}x (target <= 2.5)")
     print(f"256 px full step / fast step: {full_over_fast:.2f}x (target >= 2.5)")
+    control = ms["rendering off, robosuite's controller path"] / ms[BASELINE]
+    print(f"rendering off, robosuite's controller path / FastArmControl: {control:.2f}x")
     if args.json:
         with open(args.json, "w") as f:
             summary = {"fast_over_off": fast_over_off, "full_over_fast": full_over_fast}

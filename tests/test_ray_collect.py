@@ -314,6 +314,7 @@ def test_the_recorder_takes_a_path_or_a_writer_not_both(tmp_path):
 
     class Agent:
         last_step = None
+        z0_dim, d_h = 4, 8
 
         def reset(self):
             pass

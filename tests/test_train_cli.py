@@ -18,7 +18,6 @@ from store_builders import (
 from vlascope_gym import scoring
 from vlascope_gym.data import RolloutDataset
 from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
-from vlascope_gym.wrappers.risk_monitor import conformal_alarm
 
 ARGS = ["--n-components", str(N_COMPONENTS), "--alpha", "0.2", "--alarm-steps", "10", "50"]
 
@@ -49,7 +48,7 @@ def test_it_writes_a_loadable_bundle_with_the_alarm(trained):
     scorer = scoring.load(models)
     assert scorer.manifest["alarm"] == alarm
     # the contract RiskMonitorWrapper(alarm="conformal") reads
-    assert conformal_alarm(scorer.manifest).threshold == alarm["threshold"]
+    assert scorer.alarm.threshold_ == alarm["threshold"]
     assert manifest["training_summary"]["n_rollouts"] == 3 * (6 + 7 * 3)
     assert manifest["metadata"]["data"] == str(store)
     # the agent the store records, which RiskMonitorWrapper checks the user's agent against

@@ -15,9 +15,10 @@ index arrays and limits looked up once. It updates the controller objects' state
 robosuite does (``ref_pos``, ``J_full``, ``mass_matrix``, ``torques``, the ``new_update``
 flag ...), so that robosuite's own ``set_goal`` and ``reset`` keep working on them, and it
 calls robosuite's ``set_goal`` at each policy step. Trajectories are bit-for-bit those of
-robosuite's path (``tests/test_fast_control.py``). What it leaves out is what nobody reads in
-this package: the robot's proprioception history buffers (``recent_qpos``, ``recent_ee_acc``
-...), which robosuite fills at every policy step for observables that are disabled here.
+robosuite's path (``tests/test_fast_control.py``). What it leaves out is what nobody reads here:
+the robot's history buffers (``recent_qpos``, ``recent_torques``, ``recent_ee_acc`` ...), which
+robosuite fills at every policy step and only its Wipe task and the robot's ``js_energy`` and
+``ee_ft_integral`` read.
 
 It applies only to the configuration it was written for, and says why not otherwise
 (:func:`unsupported_reason`); the scene then keeps robosuite's path.

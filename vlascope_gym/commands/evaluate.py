@@ -35,8 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--memory-budget-mb",
         type=int,
-        default=1024,
-        help="MiB of projected representations held at once (default 1024); lower it to "
+        default=768,
+        help="MiB of projected representations held at once (default 768); lower it to "
         "trade memory for more passes over the store",
     )
     parser.add_argument(

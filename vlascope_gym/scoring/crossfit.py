@@ -67,7 +67,11 @@ SHARED_PARAMS = (
 """Parameters that variants fitted together must share (they define Module 1 and the
 prepared collection); the risk predictor's parameters may differ."""
 
-DEFAULT_MEMORY_BUDGET = 1 << 30
+DEFAULT_MEMORY_BUDGET = 768 << 20
+"""Bytes of projected steps held at once. At the paper's scale (1,900 rollouts, d_h 4096,
+every ablation; ``benchmarks/evaluate_paper_scale.py``) `vlascope evaluate`'s process tree
+peaked at 2.03 GiB with 1 GiB and at 1.89 GiB with 768 MiB, which took 490 s against 470 s
+(one more pass over the store); the report was the same."""
 _MODULE1_ATTRIBUTES = ("ood_classifier_", "type_classifier_", "training_types_")
 
 

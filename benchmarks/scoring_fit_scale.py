@@ -55,10 +55,10 @@ after-imports baseline (about 185 MiB), per stage; "before" is the fit of commit
                                     preallocated matrix (86), standardised in place, and
                                     one variance temporary (86)
 
-The whole fit peaked at 1,638 MiB before (373 s at load average 5-7.5) and 642 MiB after
-(1,157 s at load average 22: the seconds here measure the machine's other tenants); after,
-with float32 input 665 MiB (193 s CPU), from a float16 store (``--store``) 635 MiB (150 s
-CPU).
+The whole fit peaked at 1,638 MiB before (373 s at load average 5-7.5) and 642 MiB after.
+Idle (load average 0.7-2.4): from a float16 store (``--store``) 631 MiB in 68.6 s wall
+(96.6 s CPU); lazily generated float16 642 MiB in 116.2 s, float32 643 MiB in 107.6 s (each
+regenerates the rollouts twice; one pass alone takes 42-58 s).
 """
 
 from __future__ import annotations

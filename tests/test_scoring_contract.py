@@ -11,6 +11,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from env_helpers import CountSteps
 from sklearn.base import clone
 
 from vlascope_gym import scoring
@@ -220,19 +221,9 @@ def test_agent_dims_refuses_a_non_agent_and_warns_for_undeclared_dimensions():
 # -- the monitor: one validation, before the env moves ----------------------------------------
 
 
-class Counting(gym.Wrapper):
-    def __init__(self, env):
-        super().__init__(env)
-        self.steps = 0
-
-    def step(self, action):
-        self.steps += 1
-        return self.env.step(action)
-
-
 def test_the_monitor_validates_also_when_the_gate_is_closed(rollouts, scorer):
     r = ood_rollout(rollouts, scorer, gate=False)
-    inner = Counting(gym.make("Pendulum-v1"))
+    inner = CountSteps(gym.make("Pendulum-v1"))
     env = RiskMonitorWrapper(inner, scorer=scorer)
     env.reset(seed=0)
     bad = np.array(r.representations[0], dtype=np.float64)

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 import onnx
 import pytest
+from env_helpers import CountSteps
 
 from vlascope_gym import scoring
 from vlascope_gym.agents import AgentStep
@@ -122,16 +123,6 @@ def test_a_session_without_ranges_still_cannot_overflow(builtin):
 
 
 # -- items 1 and 2: the monitor -----------------------------------------------------------
-
-
-class CountSteps(gym.Wrapper):
-    def __init__(self, env):
-        super().__init__(env)
-        self.steps = 0
-
-    def step(self, action):
-        self.steps += 1
-        return self.env.step(action)
 
 
 def monitored(**kwargs):

@@ -67,10 +67,11 @@ def check_subset(name: str, values, allowed: tuple[str, ...]) -> tuple[str, ...]
 class ShiftWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Base class of the seven shift wrappers.
 
-    Subclasses set :attr:`shift_type` and :attr:`levels`, implement :meth:`describe` and
-    :meth:`draw` (the episode's parameters, JSON-friendly); those that act inside the
-    scene's reset derive from :class:`SceneShiftWrapper`, whose :class:`ShiftHook`
-    receives the parameters; those that change observations override :meth:`observe`.
+    Subclasses set :attr:`shift_type`, :attr:`levels` and :attr:`level_text` (or override
+    :meth:`describe`) and implement :meth:`draw` (the episode's parameters, JSON-friendly);
+    those that act inside the scene's reset derive from :class:`SceneShiftWrapper`, whose
+    :class:`ShiftHook` receives the parameters; those that change observations override
+    :meth:`observe`.
     """
 
     shift_type: ClassVar[str]
@@ -91,10 +92,16 @@ class ShiftWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._shift_rng: np.random.Generator | None = None
         self._record: FrozenDict | None = None
 
+    level_text: ClassVar[str | None] = None
+    """A :meth:`str.format` template of :meth:`describe`, filled with ``level=levels[n]``
+    (types whose description is more than a template override :meth:`describe`)."""
+
     @classmethod
     def describe(cls, level: int) -> str:
         """What ``level`` means physically, in one line (the documentation's level table)."""
-        raise NotImplementedError
+        if cls.level_text is None:
+            raise NotImplementedError(f"{cls.__name__} sets neither level_text nor describe")
+        return cls.level_text.format(level=cls.levels[level])
 
     @property
     def shift_params(self) -> Mapping[str, Any] | None:

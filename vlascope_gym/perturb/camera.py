@@ -200,14 +200,12 @@ class CameraShift(SceneShiftWrapper):
     shift_type = "camera"
     levels = CAMERA_LEVELS
 
-    @classmethod
-    def describe(cls, level: int) -> str:
-        c = CAMERA_LEVELS[level]
-        return (
-            f"one of: azimuth H = +-({c.azimuth_deg[0]:g}-{c.azimuth_deg[1]:g}) deg; V = "
-            f"{c.elevation_deg:g} deg with that H; distance x{c.distance_scale[0]:g}-"
-            f"{c.distance_scale[1]:g}; tilt +-{c.tilt_deg:g} deg about Z and Y"
-        )
+    level_text = (
+        "one of: azimuth H = +-({level.azimuth_deg[0]:g}-{level.azimuth_deg[1]:g}) deg; "
+        "V = {level.elevation_deg:g} deg with that H; distance "
+        "x{level.distance_scale[0]:g}-{level.distance_scale[1]:g}; "
+        "tilt +-{level.tilt_deg:g} deg about Z and Y"
+    )
 
     def __init__(
         self,

@@ -147,14 +147,11 @@ class LightShift(SceneShiftWrapper):
     shift_type = "light"
     levels = LIGHT_LEVELS
 
-    @classmethod
-    def describe(cls, level: int) -> str:
-        g = LIGHT_LEVELS[level]
-        return (
-            f"intensity x{g.brighten:g} or /{g.dim:g}, tint +-{g.tint:g}, direction "
-            f"{g.direction_deg:g} deg, position {g.position_m:g} m, ambient +{g.ambient:g}, "
-            f"shadows p={g.shadow_probability:g}"
-        )
+    level_text = (
+        "intensity x{level.brighten:g} or /{level.dim:g}, tint +-{level.tint:g}, "
+        "direction {level.direction_deg:g} deg, position {level.position_m:g} m, "
+        "ambient +{level.ambient:g}, shadows p={level.shadow_probability:g}"
+    )
 
     def __init__(self, env: gym.Env, level: int):
         super().__init__(env, level, _LightHook(level))

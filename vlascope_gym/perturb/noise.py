@@ -109,14 +109,12 @@ class NoiseShift(ShiftWrapper):
     shift_type = "noise"
     levels = NOISE_LEVELS
 
-    @classmethod
-    def describe(cls, level: int) -> str:
-        n = NOISE_LEVELS[level]
-        return (
-            f"one of: motion blur r={n.motion_radius:g} s={n.motion_sigma:g}; gaussian "
-            f"s={n.gaussian_sigma:g}; zoom x{n.zoom_max:g}; fog {n.fog_strength:g}; glass "
-            f"({n.glass_sigma:g}, {n.glass_shift}, {n.glass_iterations}) (px at 256)"
-        )
+    level_text = (
+        "one of: motion blur r={level.motion_radius:g} s={level.motion_sigma:g}; "
+        "gaussian s={level.gaussian_sigma:g}; zoom x{level.zoom_max:g}; "
+        "fog {level.fog_strength:g}; glass ({level.glass_sigma:g}, {level.glass_shift}, "
+        "{level.glass_iterations}) (px at 256)"
+    )
 
     def __init__(
         self,

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from sklearn.metrics import mean_absolute_error
@@ -86,20 +86,14 @@ class RolloutPrediction:
         return float(self.risks[step - 1])
 
     def to_dict(self) -> dict:
-        return {
-            "rollout_id": self.rollout_id,
-            "task_id": self.task_id,
-            "category": self.category,
-            "level": self.level,
-            "success": self.success,
-            "label": self.label,
-            "T": self.T,
-            "ood_score": self.ood_score,
-            "gate": self.gate,
-            "predicted_type": self.predicted_type,
-            "type_probs": dict(zip(SHIFT_TYPES, map(float, self.type_probs), strict=True)),
-            "risks": None if self.risks is None else [_json_float(x) for x in self.risks],
-        }
+        """Every field (the arrays JSON-ready: type probabilities by name, NaN as None)
+        and the ``label``."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["type_probs"] = dict(zip(SHIFT_TYPES, map(float, self.type_probs), strict=True))
+        if self.risks is not None:
+            out["risks"] = [_json_float(x) for x in self.risks]
+        out["label"] = self.label
+        return out
 
 
 @dataclass

@@ -181,3 +181,18 @@ def check_z0(z0, dim: int, ranges: TrainingRanges | None = None) -> np.ndarray:
     if ranges is not None:
         ranges.check_z0(z)
     return z
+
+
+def check_z0_batch(Z0, dim: int, ranges: TrainingRanges | None = None) -> np.ndarray:
+    """``Z0`` as a float64 ``(n, dim)`` batch, or a ValueError naming the expected shape.
+
+    The batch form of :func:`check_z0`, shared by the fitted model and the loaded bundle.
+    """
+    Z = np.asarray(Z0, dtype=np.float64)
+    if Z.ndim != 2 or Z.shape[1] != dim:
+        raise ValueError(f"z0 batch must have shape (n, {dim}), got {Z.shape}")
+    if not np.isfinite(Z).all():
+        raise ValueError("z0 batch must be finite")
+    if ranges is not None:
+        ranges.check_z0(Z)
+    return Z

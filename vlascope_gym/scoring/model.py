@@ -21,6 +21,7 @@ from vlascope_gym.scoring.aggregation import Aggregation
 from vlascope_gym.scoring.characterizer import (
     Characterization,
     check_z0,
+    check_z0_batch,
     check_z0_parts,
     make_binary_classifier,
     make_type_classifier,
@@ -544,13 +545,7 @@ class VLAScope(BaseEstimator):
 
     def _check_z0_batch(self, Z0) -> np.ndarray:
         self._check_fitted()
-        Z = np.asarray(Z0, dtype=np.float64)
-        if Z.ndim != 2 or Z.shape[1] != self.z0_dim_:
-            raise ValueError(f"z0 batch must have shape (n, {self.z0_dim_}), got {Z.shape}")
-        if not np.isfinite(Z).all():
-            raise ValueError("z0 batch must be finite")
-        self.training_ranges_.check_z0(Z)
-        return Z
+        return check_z0_batch(Z0, self.z0_dim_, self.training_ranges_)
 
     def predict_ood(self, Z0) -> np.ndarray:
         """OOD scores ``d(z0)`` of an ``(n, 2 * d_model)`` batch."""

@@ -22,7 +22,7 @@ from onnx.external_data_helper import uses_external_data
 from scipy.special import expit
 
 from vlascope_gym.scoring.bounds import TrainingRanges
-from vlascope_gym.scoring.characterizer import Characterization, check_z0
+from vlascope_gym.scoring.characterizer import Characterization, check_z0, check_z0_batch
 from vlascope_gym.scoring.conformal import ConformalThreshold
 from vlascope_gym.scoring.export import (
     BUNDLE_FILES,
@@ -278,22 +278,15 @@ class Scorer:
                 f"{np.abs(got - expected).max():.3g}); the bundle mixes two models"
             )
 
-    def _z0_batch(self, Z0) -> np.ndarray:
-        Z = np.asarray(Z0, dtype=np.float64)
-        if Z.ndim != 2 or Z.shape[1] != self.z0_dim:
-            raise ValueError(f"z0 batch must have shape (n, {self.z0_dim}), got {Z.shape}")
-        if not np.isfinite(Z).all():
-            raise ValueError("z0 batch must be finite")
-        self.training_ranges.check_z0(Z)
-        return Z
-
     def predict_ood(self, Z0) -> np.ndarray:
         """OOD scores of an ``(n, z0_dim)`` batch, through ``ood_binary.onnx``."""
-        return self._binary.run(None, {"z0": self._z0_batch(Z0)})[0]
+        Z = check_z0_batch(Z0, self.z0_dim, self.training_ranges)
+        return self._binary.run(None, {"z0": Z})[0]
 
     def predict_type_proba(self, Z0) -> np.ndarray:
         """``(n, 7)`` type probabilities, through ``ood_type.onnx``."""
-        return self._types.run(None, {"z0": self._z0_batch(Z0)})[0]
+        Z = check_z0_batch(Z0, self.z0_dim, self.training_ranges)
+        return self._types.run(None, {"z0": Z})[0]
 
     def characterize(self, z0) -> Characterization:
         """Module 1 on one rollout's ``z0``: ``.score``, ``.type``, ``.type_probs``, ``.gate``."""

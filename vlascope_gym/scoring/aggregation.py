@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.blas import daxpy
 from scipy.signal import lfilter
 
 AGGREGATIONS: tuple[str, ...] = ("cumulative", "current", "ema", "window")
@@ -135,7 +136,13 @@ class CumulativeMean(RepresentationStream):
     def update(self, h) -> None:
         # RepresentationStream.update with _combine written in: the session's default path.
         out = self._previous
-        np.add(self.total, h, out=out)
+        if h.dtype.char == "f":  # float32 (h.dtype == np.float32 costs 0.2 us)
+            # NumPy's mixed float32 + float64 add casts through a buffer: a third slower than
+            # the exact float64 copy and one BLAS add (total + h either way, bit for bit).
+            np.copyto(out, h)
+            out = daxpy(self.total, out)
+        else:
+            np.add(self.total, h, out=out)
         self._previous, self.total = self.total, out
         self._previous_scale, self.scale = self.scale, 1.0 / (self.n + 1)
         self.n += 1

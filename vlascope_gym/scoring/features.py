@@ -192,28 +192,27 @@ class ActionFeatureStream:
         each sum gets the same additions in the same order as in :meth:`push`, so the two
         leave the same state bit for bit.
         """
-        ws = w_sums
         c0, c1, c2, c3, c4, c5, g = c
         m0, m1, m2, m3, m4, m5 = abs(c0), abs(c1), abs(c2), abs(c3), abs(c4), abs(c5)
         s0, s1, s2, s3, s4, s5, s6 = self.sums
         self.sums = [s0 + g, s1 + m0, s2 + m1, s3 + m2, s4 + m3, s5 + m4, s6 + m5]
-        dot_s = ws[0] * g + ws[1] * m0 + ws[2] * m1 + ws[3] * m2 + ws[4] * m3 + ws[5] * m4
-        dot_s += ws[6] * m5
-        dot_p = 0.0
-        if self.k:
-            p0, p1, p2, p3, p4, p5, pg = self._prev
-            v0, v1, v2 = abs(c0 - p0), abs(c1 - p1), abs(c2 - p2)
-            v3, v4, v5 = abs(c3 - p3), abs(c4 - p4), abs(c5 - p5)
-            q0, q1, q2, q3, q4, q5, q6 = self.pairs
-            switch = (g > 0) != (pg > 0)
-            self.pairs = [q0 + v0, q1 + v1, q2 + v2, q3 + v3, q4 + v4, q5 + v5, q6 + switch]
-            wp = w_pairs
-            dot_p = wp[0] * v0 + wp[1] * v1 + wp[2] * v2 + wp[3] * v3 + wp[4] * v4 + wp[5] * v5
-            if switch:
-                dot_p += wp[6]
+        w0, w1, w2, w3, w4, w5, w6 = w_sums  # one unpack is cheaper than seven indexings
+        dot_s = w0 * g + w1 * m0 + w2 * m1 + w3 * m2 + w4 * m3 + w5 * m4 + w6 * m5
+        k = self.k
+        self.k = k + 1
+        if not k:
+            self._prev = c
+            return dot_s, 0.0
+        p0, p1, p2, p3, p4, p5, pg = self._prev
         self._prev = c
-        self.k += 1
-        return dot_s, dot_p
+        v0, v1, v2 = abs(c0 - p0), abs(c1 - p1), abs(c2 - p2)
+        v3, v4, v5 = abs(c3 - p3), abs(c4 - p4), abs(c5 - p5)
+        q0, q1, q2, q3, q4, q5, q6 = self.pairs
+        switch = (g > 0) != (pg > 0)
+        self.pairs = [q0 + v0, q1 + v1, q2 + v2, q3 + v3, q4 + v4, q5 + v5, q6 + switch]
+        w0, w1, w2, w3, w4, w5, w6 = w_pairs
+        dot_p = w0 * v0 + w1 * v1 + w2 * v2 + w3 * v3 + w4 * v4 + w5 * v5
+        return dot_s, dot_p + w6 if switch else dot_p
 
     def update(self, command) -> np.ndarray:
         """Add one ``(7,)`` decoded command and return the ``(14,)`` features of the prefix.

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.blas import ddot, sdot
 
 from vlascope_gym.scoring.bounds import TrainingRanges
 from vlascope_gym.scoring.features import (
@@ -155,7 +156,7 @@ class RiskSession:
         self._offset = float(params.type_offsets[type_index]) - params.rep_offset
         self._w_sums = params.action_weights[:7].tolist()
         self._w_pairs = params.action_weights[7:].tolist()
-        self._u = params.u
+        self._u = np.ascontiguousarray(params.u, dtype=np.float64)  # what ddot reads as is
         self._needs_rep = params.layout.use_representation
         # What the checks compare against, computed once (the ranges cache them per bundle).
         self._command_limits = self.ranges.command_limit_values
@@ -218,10 +219,19 @@ class RiskSession:
                     f"({self.d_h},) hidden state of step {self.step + 1}"
                 )
             return (self, self.step, c, None)
-        if not (type(h) is np.ndarray and h.dtype.kind == "f" and h.shape == self._h_shape):
+        if not (type(h) is np.ndarray and h.shape == self._h_shape and h.dtype.kind == "f"):
             h = self._as_representation(h)
-        # float(): a NumPy scalar comparison costs more than the dot product itself.
-        if not float(np.dot(h, h)) <= self._h_square_limit:  # False for NaN and inf too
+        # h . h (and u . aggregate in commit) through BLAS directly, the routines np.dot
+        # calls for float32 and float64: np.dot's own overhead (0.5 us a call) is a tenth of
+        # the update. f2py converts a byte-swapped array; other float dtypes go to np.dot.
+        char = h.dtype.char
+        if char == "f":
+            hh = sdot(h, h)
+        elif char == "d":
+            hh = ddot(h, h)
+        else:  # float(): a NumPy scalar comparison costs more than the dot product itself
+            hh = float(np.dot(h, h))
+        if not hh <= self._h_square_limit:  # False for NaN and inf too
             # The exact check names the bad element; a large but valid h passes it.
             self.ranges.check_representation(h)
         return (self, self.step, c, h)
@@ -254,23 +264,30 @@ class RiskSession:
                 f"session is at step {self.step + 1}: check it again"
             )
         k = step + 1
+        k_min = self.k_min
         actions = self._actions
-        if k > self.k_min:  # push_weighted replaces the lists: these stay as they are
-            self._previous = (step, self.logit, (actions.k, actions.sums, actions.pairs))
+        if k > k_min:  # push_weighted replaces the lists: these stay as they are
+            self._previous = (step, self.logit, (step, actions.sums, actions.pairs))
         dot_s, dot_p = actions.push_weighted(c, self._w_sums, self._w_pairs)
-        self._dot_sums += dot_s
-        self._dot_pairs += dot_p
+        self._dot_sums = dot_sums = self._dot_sums + dot_s
+        self._dot_pairs = dot_pairs = self._dot_pairs + dot_p
         self.step = k
-        if k < self.k_min:
+        if k < k_min:
             return math.nan
-        logit = self._offset + self._dot_sums / k + self._dot_pairs / (k - 1)
+        logit = self._offset + dot_sums / k + dot_pairs / (k - 1)
         if self._needs_rep:
             reps = self._reps
             reps.update(h)
-            logit += float(np.dot(self._u, reps.total)) * reps.scale
+            logit += ddot(self._u, reps.total) * reps.scale  # both float64, contiguous
         self.logit = logit
-        self.risk = sigmoid(logit)
-        return self.risk
+        # sigmoid(logit), written in: a call is a hundredth of the update
+        if logit >= 0.0:
+            risk = 1.0 / (1.0 + math.exp(-logit))
+        else:
+            e = math.exp(logit)
+            risk = e / (1.0 + e)
+        self.risk = risk
+        return risk
 
     def update(self, command, representation=None) -> float:
         """Add step ``k = step + 1``; return its failure risk (NaN while ``k < k_min``).

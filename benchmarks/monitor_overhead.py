@@ -1,7 +1,7 @@
 """Per-step overhead of RiskMonitorWrapper over the bare step of the built-in scene.
 
 The same episode (task, initial state, seed, the oracle's actions) is run ``--repeats``
-times in each of two ways, alternating:
+times in each of two ways (and a third, below), alternating:
 
 - ``bare``: ``env.step(action)`` on the 256 px scene (physics and rendering);
 - ``monitored``: the same env under ``RiskMonitorWrapper``, fed the agent step as the
@@ -14,7 +14,11 @@ step's median. The target is under 1 %. Also reported: the session's share of th
 (its ``check`` and ``commit``, timed inside the monitor by wrapping the two methods of
 ``monitor.session``) and the monitor's work beyond it (target <= 15 us: reading the step,
 the info dict, the alarm; the validation is the session's), and ``session.update`` on the
-same inputs in a second session right after each step, for reference. Right after a
+same inputs in a second session right after each step, for reference. A third kind of
+episode, ``passthrough`` (:class:`PassThrough`: a wrapper that only unwraps the step and
+calls a no-op session's ``check`` and ``commit``, timed the same way), gives the floor of
+the beyond-the-session figure: the timing apparatus and the return through a Python frame
+after a cache-cold inner step; the monitor's work net of it is reported too. Right after a
 rendered physics step the caches hold the simulator's data, so all of these are far above
 the same calls in a tight loop. BLAS runs on one thread.
 End-to-end ratios of an 80 ms step on a busy CPU are noisier than a sub-millisecond
@@ -32,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import tempfile
@@ -50,6 +55,36 @@ from vlascope_gym.wrappers import RiskMonitorWrapper
 
 TARGET_OVERHEAD = 0.01
 TARGET_BEYOND_SESSION_US = 15.0
+
+
+class NoSession:
+    """A session that checks and adds nothing (for :class:`PassThrough`)."""
+
+    def check(self, command, representation):
+        return None
+
+    def commit(self, checked):
+        return math.nan
+
+
+class PassThrough(gym.Wrapper):
+    """The least a monitoring wrapper does: unwrap the agent step, call its session's
+    ``check`` before the inner step and ``commit`` after, and return the inner step as it
+    is. Timed the same way as the monitor (the same :class:`InnerTimer` below it, the same
+    timed session calls), its cost beyond the session is the floor of that measurement:
+    the timing itself and the return through a Python frame after a cache-cold inner step,
+    which no work in the monitor can remove."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.session = NoSession()
+
+    def step(self, action):
+        session = self.session
+        checked = session.check(action.command, action.representation)
+        out = self.env.step(action.action)
+        session.commit(checked)
+        return out
 
 
 class InnerTimer(gym.Wrapper):
@@ -134,13 +169,25 @@ def _main() -> int:
             break
     n = len(actions)
 
-    bare, monitored, direct, alone, inside, beyond = [], [], [], [], [], []
-    for _ in tqdm(range(args.repeats), desc="episode pairs"):
+    passthrough = PassThrough(timer)
+    bare, monitored, direct, alone, inside, beyond, floor = [], [], [], [], [], [], []
+    for _ in tqdm(range(args.repeats), desc="episode triples"):
         base.reset(seed=args.seed, options={"init_state_id": 0})
         for action, _ in actions:
             start = time.perf_counter()
             base.step(action)
             bare.append(time.perf_counter() - start)
+        passthrough.reset(seed=args.seed, options={"init_state_id": 0})
+        spent = [0.0]
+        time_calls(passthrough.session, spent)
+        for k, (action, command) in enumerate(actions):
+            step = AgentStep(action, command, reps[k], z0 if k == 0 else None)
+            spent[0] = 0.0
+            start = time.perf_counter()
+            passthrough.step(step)
+            total = time.perf_counter() - start
+            if k:  # as for the monitor: the first step (which opens its session) is left out
+                floor.append(total - timer.last - spent[0])
         monitor.reset(seed=args.seed, options={"init_state_id": 0})
         reference, spent = None, [0.0]
         for k, (action, command) in enumerate(actions):
@@ -170,6 +217,7 @@ def _main() -> int:
     alone_us = 1e6 * statistics.median(alone)
     inside_us = 1e6 * statistics.median(inside)
     beyond_us = 1e6 * statistics.median(beyond)
+    floor_us = 1e6 * statistics.median(floor)
     results = {
         "camera_size": args.camera_size,
         "steps_per_episode": n,
@@ -185,6 +233,8 @@ def _main() -> int:
         "verdict": "meets" if fraction < TARGET_OVERHEAD else "misses",
         "session_in_monitor_us_median": inside_us,
         "beyond_session_us_median": beyond_us,
+        "passthrough_beyond_session_us_median": floor_us,
+        "beyond_session_net_of_passthrough_us": beyond_us - floor_us,
         "session_update_alone_us_median": alone_us,
         "load_average": list(os.getloadavg()),
     }
@@ -204,6 +254,12 @@ def _main() -> int:
         f"work beyond it: median {beyond_us:.1f} us (target <= {TARGET_BEYOND_SESSION_US:.0f}"
         f" us); session.update in a second session after each step {alone_us:.1f} us; load "
         f"average {os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"a pass-through wrapper timed the same way (unwrap the step, call a no-op session's "
+        f"check and commit): median {floor_us:.1f} us beyond its session, the floor of this "
+        f"measurement; the monitor's work beyond the session net of it: "
+        f"{beyond_us - floor_us:.1f} us"
     )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:

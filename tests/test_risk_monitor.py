@@ -148,6 +148,41 @@ def test_gate_closed_gives_nan_at_every_step(rollouts, scorer):
     assert all(info["ood_type"] in scoring.SHIFT_TYPES for info in infos)
 
 
+def test_gate_closed_still_validates_and_the_next_open_episode_scores(rollouts, scorer):
+    """A gate-closed episode only counts its steps (RiskSession.skip: no risk computed),
+    refusing bad input as a scored one would; the next, admitted episode scores exactly as
+    a fresh session does."""
+    closed, opened = pick(rollouts, scorer, gate=False), pick(rollouts, scorer, gate=True)
+    env = RiskMonitorWrapper(pendulum(), scorer=scorer)
+    env.reset(seed=0)
+    for k in range(scorer.k_min + 2):
+        c, h = closed.commands[k], closed.representations[k]
+        *_, info = env.step(AgentStep(np.zeros(1), c, h, closed.z0 if k == 0 else None))
+        assert info["risk_step"] == k + 1 and math.isnan(info["failure_risk"])
+        assert info["ood_gate"] is False and info["alarm"] is False
+    bad = (
+        AgentStep(np.zeros(1), closed.commands[0], None),  # due from k_min on
+        AgentStep(np.zeros(1), np.full(7, 1e30), closed.representations[0]),  # absurd
+        AgentStep(np.zeros(1), closed.commands[0], np.full(D_H, np.nan)),
+    )
+    for step, match in zip(
+        bad, ("representation is required", "far outside", "element 0"), strict=True
+    ):
+        with pytest.raises(ValueError, match=f"step {scorer.k_min + 3}: .*{match}"):
+            env.step(step)
+    *_, info = env.step(AgentStep(np.zeros(1), closed.commands[0], closed.representations[0]))
+    assert info["risk_step"] == scorer.k_min + 3  # the refusals lost nothing
+    env.reset(seed=1)
+    risks = []
+    for k in range(scorer.k_min + 5):
+        c, h = opened.commands[k], opened.representations[k]
+        *_, info = env.step(AgentStep(np.zeros(1), c, h, opened.z0 if k == 0 else None))
+        risks.append(info["failure_risk"])
+    _, expected = reference_risks(scorer, opened, scorer.k_min + 5)
+    assert all(same(a, b) for a, b in zip(risks, expected, strict=True))
+    assert not math.isnan(risks[-1])
+
+
 def test_gate_false_scores_every_rollout(rollouts, scorer):
     r = pick(rollouts, scorer, gate=False)
     agent = ReplayAgent(r)

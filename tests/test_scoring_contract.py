@@ -130,6 +130,32 @@ def same(x, y):
     return (math.isnan(x) and math.isnan(y)) or x == y
 
 
+def test_skip_counts_a_checked_step_and_the_session_then_only_validates(rollouts, scorer):
+    r = ood_rollout(rollouts, scorer)
+    t = scorer.characterize(r.z0).type
+    a = scorer.session(t)
+    for k in range(scorer.k_min + 2):
+        assert math.isnan(a.skip(a.check(r.commands[k], r.representations[k])))
+        assert a.step == k + 1
+    # Validation goes on as in a scored session: at step k_min + 3 a representation is due.
+    with pytest.raises(ValueError, match="representation is required from step k_min"):
+        a.check(r.commands[0], None)
+    with pytest.raises(ValueError, match=r"command must be finite, got \[nan"):
+        a.check(np.r_[np.nan, np.zeros(6)], r.representations[0])
+    with pytest.raises(ValueError, match="checked at step 1 of this session.*at step 13"):
+        a.skip((a, 0, None, None))
+    with pytest.raises(ValueError, match="another session"):
+        scorer.session(t).skip(a.check(r.commands[0], r.representations[0]))
+    # It scores nothing any more: commit, update and contributions say why.
+    checked = a.check(r.commands[0], r.representations[0])
+    for call in (lambda: a.commit(checked), lambda: a.update(r.commands[0], r.representations[0])):
+        with pytest.raises(ValueError, match="skipped a step.*cannot score it.*new session"):
+            call()
+    with pytest.raises(ValueError, match="skipped a step.*cannot decompose its risk"):
+        a.contributions()
+    assert a.step == scorer.k_min + 2
+
+
 def test_float32_and_float64_representations_give_the_same_risk(rollouts, scorer):
     r = ood_rollout(rollouts, scorer)
     t = scorer.characterize(r.z0).type

@@ -179,6 +179,7 @@ class RiskSession:
         self._dot_pairs = 0.0
         self._reps = params.features.aggregation.stream(self.d_h)
         self.step = 0
+        self._skipped = False  # see skip()
         self.risk = math.nan
         self.logit = math.nan
         self._previous: tuple | None = None  # (step, logit, action state) of the last step
@@ -257,12 +258,8 @@ class RiskSession:
         another step of this one, is refused (a ValueError).
         """
         session, step, c, h = checked
-        if session is not self or step != self.step:
-            raise ValueError(
-                f"this step was checked at step {step + 1} of "
-                f"{'another session' if session is not self else 'this session'}; this "
-                f"session is at step {self.step + 1}: check it again"
-            )
+        if session is not self or step != self.step or self._skipped:
+            self._refuse_checked(session, step, "score it")
         k = step + 1
         k_min = self.k_min
         actions = self._actions
@@ -288,6 +285,34 @@ class RiskSession:
             risk = e / (1.0 + e)
         self.risk = risk
         return risk
+
+    def skip(self, checked: CheckedStep) -> float:
+        """Count a step :meth:`check` accepted without scoring it; return NaN.
+
+        For a rollout no one scores (``RiskMonitorWrapper`` when the OOD gate does not admit
+        it): the session goes on validating each step as it would (a representation is still
+        required from ``k_min``) at the cost of :meth:`check` alone. From the first skipped
+        step on it scores nothing: :meth:`commit`, :meth:`update` and :meth:`contributions`
+        raise a ValueError.
+        """
+        session, step = checked[0], checked[1]
+        if session is not self or step != self.step:
+            self._refuse_checked(session, step, "skip it")
+        self.step = step + 1
+        self._skipped = True
+        return math.nan
+
+    def _refuse_checked(self, session, step: int, what: str) -> None:
+        if session is not self or step != self.step:
+            raise ValueError(
+                f"this step was checked at step {step + 1} of "
+                f"{'another session' if session is not self else 'this session'}; this "
+                f"session is at step {self.step + 1}: check it again"
+            )
+        raise ValueError(
+            f"this session skipped a step (a rollout nobody scores: skip() counts steps "
+            f"without scoring them), so it cannot {what}: open a new session to score a rollout"
+        )
 
     def update(self, command, representation=None) -> float:
         """Add step ``k = step + 1``; return its failure risk (NaN while ``k < k_min``).
@@ -329,6 +354,8 @@ class RiskSession:
             since: a :meth:`snapshot` taken at a scored step of this session; by default the
                 previous step.
         """
+        if self._skipped:
+            self._refuse_checked(self, self.step, "decompose its risk")
         ref = since if since is not None else self._previous_snapshot()
         if self.step < self.k_min or ref is None:
             raise ValueError(

@@ -173,8 +173,10 @@ class RiskMonitorWrapper(gym.Wrapper):
         self.characterize_at_reset = characterize_at_reset
         self.characterization = None
         self.session = self._session = None  # _session validates even when the gate is closed
+        self._scored = False  # whether this episode's risk is computed (the gate, see step)
         self._k = 0
         self._alarmed = False
+        self._armed = False  # whether the alarm can still fire in this episode
         # Why step() must wait for a reset ("" when it need not).
         self._needs_reset = f"{_WHO}: call reset() before step()"
         self._seen_step: AgentStep | None = None
@@ -204,8 +206,10 @@ class RiskMonitorWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         self.characterization = None
         self.session = self._session = None
+        self._scored = False
         self._k = 0
         self._alarmed = False
+        self._armed = self.alarm_threshold is not None
         self._ood_info = {}
         self._needs_reset = ""
         self._seen_step = getattr(self.agent, "last_step", None)
@@ -242,7 +246,8 @@ class RiskMonitorWrapper(gym.Wrapper):
         ood = characterize_initial(self.scorer, z0, _WHO)
         self.characterization = ood
         self._session = self.scorer.session(ood.type)
-        self.session = self._session if ood.gate or not self.gate else None
+        self._scored = ood.gate or not self.gate
+        self.session = self._session if self._scored else None
         self._ood_info = {"ood_score": ood.score, "ood_type": ood.type, "ood_gate": ood.gate}
         return dict(self._ood_info)
 
@@ -250,8 +255,13 @@ class RiskMonitorWrapper(gym.Wrapper):
         if self._needs_reset:
             raise ResetNeeded(self._needs_reset)
         k = self._k + 1
-        step = read_step(self.agent, action, previous=self._seen_step, k=k, who=_WHO)
-        if self._session is None:
+        step = action
+        # read_step's first case written in (an AgentStep, new since the last step): its call
+        # costs 4 us a step when the rendered frame has just left the caches cold.
+        if type(step) is not AgentStep or step is self._seen_step:
+            step = read_step(self.agent, action, previous=self._seen_step, k=k, who=_WHO)
+        session = self._session
+        if session is None:
             if step.initial is None:
                 raise RuntimeError(
                     f"{_WHO}: the first step after reset has no initial (z0); call "
@@ -259,35 +269,45 @@ class RiskMonitorWrapper(gym.Wrapper):
                     "call characterize(z0) before the first step"
                 )
             self.characterize(step.initial)
+            session = self._session
         try:  # the one validation of the step, before the env moves: a refusal loses nothing
-            checked = self._session.check(step.command, step.representation)
+            checked = session.check(step.command, step.representation)
         except ValueError as err:
             raise ValueError(f"{_WHO}, step {k}: {err}") from None
         obs, reward, terminated, truncated, info = self.env.step(step.action)
+        # From here on the caches hold the inner step's data: every name looked up costs, so
+        # the common case (no alarm armed) reads as few as it can.
         self._seen_step = step
         self._k = k
-        risk = self._session.commit(checked)
-        if self.session is None:
-            risk = math.nan  # not admitted by the gate: no risk at all
-        # An alarm predicts the outcome, so the step that ends the episode (outcome known)
-        # raises none; the conformal calibration scores prefixes up to T - 1 likewise.
-        fired = (
-            not self._alarmed
-            and not (terminated or truncated)
-            and self.alarm_threshold is not None
-            and self.alarm_steps[0] <= k <= self.alarm_steps[1]
-            and risk > self.alarm_threshold  # False for NaN
-        )
-        self._alarmed = self._alarmed or fired
+        if self._scored:
+            risk = session.commit(checked)
+            # An alarm predicts the outcome, so the step that ends the episode (outcome
+            # known) raises none; the conformal calibration scores prefixes up to T - 1 too.
+            if (
+                self._armed
+                and risk > self.alarm_threshold  # False for NaN
+                and not (terminated or truncated)
+                and self.alarm_steps[0] <= k <= self.alarm_steps[1]
+            ):
+                self._alarmed, self._armed = True, False
+                if self.on_alarm == "truncate":
+                    truncated = True
+                    self._needs_reset = (
+                        f"{_WHO}: the alarm ended this episode at step {k} "
+                        "(on_alarm='truncate'); call reset()"
+                    )
+        else:  # not admitted by the gate: no risk at all, the step only counted
+            skip = getattr(session, "skip", None)  # optional in SessionLike
+            if skip is None:
+                session.commit(checked)
+            else:
+                skip(checked)
+            risk = math.nan
         info = info if type(info) is dict else dict(info)  # a fresh dict per step: add to it
         info.update(self._ood_info)
-        info.update(risk_step=k, failure_risk=risk, alarm=self._alarmed)
-        if fired and self.on_alarm == "truncate":
-            truncated = True
-            self._needs_reset = (
-                f"{_WHO}: the alarm ended this episode at step {k} (on_alarm='truncate'); "
-                "call reset()"
-            )
+        info["risk_step"] = k
+        info["failure_risk"] = risk
+        info["alarm"] = self._alarmed
         return obs, reward, terminated, truncated, info
 
     @property

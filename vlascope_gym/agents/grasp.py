@@ -31,6 +31,8 @@ __all__ = [
     "plan_grasp",
     "hand_clearance",
     "rotation_error",
+    "reached",
+    "fingers_settled",
     "box_footprint",
     "disc_footprint",
 ]
@@ -160,6 +162,25 @@ def rotation_error(hold: np.ndarray, current: np.ndarray) -> np.ndarray:
         return np.zeros(3)
     axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
     return axis / (2 * np.sin(angle)) * angle
+
+
+def reached(current, target, tol: float) -> bool:
+    """Whether ``current`` is within ``tol`` (Euclidean) of ``target``."""
+    return bool(np.linalg.norm(np.asarray(target) - np.asarray(current)) < tol)
+
+
+def fingers_settled(previous: np.ndarray | None, current: np.ndarray, phase_steps: int) -> bool:
+    """Whether the finger joints stopped moving (closed on the rim, or fully open or closed).
+
+    ``previous`` and ``current`` are the finger positions one step apart (``previous`` None
+    at a phase's start). Not before the phase's 4th step: the fingers are still at rest the
+    first steps after a new gripper command.
+    """
+    return (
+        phase_steps >= 4
+        and previous is not None
+        and float(np.max(np.abs(current - previous))) < 2e-4
+    )
 
 
 def box_footprint(centre, yaw: float, half, top: float) -> tuple:

@@ -21,7 +21,9 @@ from vlascope_gym.agents.grasp import (
     PHASES,
     PRESS,
     RIM_RADIUS,
+    fingers_settled,
     plan_grasp,
+    reached,
     rotation_error,
 )
 
@@ -140,13 +142,10 @@ class OracleAgent:
         if phase == "approach":
             z = max(rim_top + CLEARANCE, min(eef[2], CARRY_Z))
             target_pos = np.array([*grasp_xy, z])
-            done = (
-                self._reached(eef, target_pos, 0.008)
-                and np.linalg.norm(self._rotation_error()) < 0.05
-            )
+            done = reached(eef, target_pos, 0.008) and np.linalg.norm(self._rotation_error()) < 0.05
         elif phase == "descend":
             target_pos = np.array([*grasp_xy, rim_top - GRASP_DEPTH])
-            done = self._reached(eef, target_pos, 0.004) or self._phase_steps > 30
+            done = reached(eef, target_pos, 0.004) or self._phase_steps > 30
         elif phase == "close":
             target_pos = np.array([*grasp_xy, rim_top - GRASP_DEPTH])
             gripper_open = False
@@ -164,7 +163,7 @@ class OracleAgent:
             gripper_open = False
             offset = eef[:2] - bowl_pos[:2]  # the bowl may have swung a little in the grasp
             target_pos = np.array([*(goal_pos[:2] + offset), self._carry_z])
-            done = self._reached(eef[:2], target_pos[:2], 0.006)
+            done = reached(eef[:2], target_pos[:2], 0.006)
         elif phase == "lower":
             gripper_open = False
             offset = eef - bowl_pos
@@ -224,19 +223,10 @@ class OracleAgent:
 
     # -------------------------------------------------------------- helpers
     def _fingers_settled(self) -> bool:
-        """Whether the fingers stopped moving (closed on the rim, or fully open/closed)."""
         q = self.env.gripper_qpos
-        settled = (
-            self._phase_steps >= 4
-            and self._finger_qpos is not None
-            and float(np.max(np.abs(q - self._finger_qpos))) < 2e-4
-        )
+        settled = fingers_settled(self._finger_qpos, q, self._phase_steps)
         self._finger_qpos = q
         return settled
-
-    @staticmethod
-    def _reached(current: np.ndarray, target: np.ndarray, tol: float) -> bool:
-        return bool(np.linalg.norm(np.asarray(target) - np.asarray(current)) < tol)
 
     def _rotation_error(self) -> np.ndarray:
         """Axis-angle (world frame) that turns the hand to its planned orientation."""

@@ -40,12 +40,37 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / n if n > 1e-12 else x
 
 
-class ImageEncoder:
-    """A fixed random projection of an image's thumbnail, sharpness map and histograms.
+class _Projection:
+    """A fixed seeded Gaussian projection of ``features(x)`` to ``dim``, unit expected norm.
+
+    Subclasses set ``n_in`` (the length of ``features(x)``), ``features_norm`` (its squared
+    L2 norm, fixed by construction) and ``stream`` (so the two encoders draw different
+    matrices from one seed), and implement ``features``.
 
     Args:
         dim: output dimension.
         seed: seed of the projection matrix.
+    """
+
+    n_in: int
+    features_norm: float
+    stream: int
+
+    def __init__(self, dim: int, seed: int = 0):
+        self.dim = _check_dim(dim, "d_embed")
+        rng = np.random.default_rng([int(seed), self.stream])
+        scale = np.sqrt(self.features_norm * self.dim)
+        self.weights = rng.standard_normal((self.n_in, self.dim)) / scale
+
+    def features(self, x) -> np.ndarray:
+        raise NotImplementedError
+
+    def __call__(self, x) -> np.ndarray:
+        return (self.features(x) @ self.weights).astype(np.float32)
+
+
+class ImageEncoder(_Projection):
+    """A fixed random projection of an image's thumbnail, sharpness map and histograms.
 
     Example:
         >>> enc = ImageEncoder(32, seed=0)
@@ -54,11 +79,9 @@ class ImageEncoder:
         (32,)
     """
 
-    def __init__(self, dim: int, seed: int = 0):
-        self.dim = _check_dim(dim, "d_embed")
-        n_in = 3 * _THUMB * _THUMB + _GRAD * _GRAD + 3 * _BINS
-        rng = np.random.default_rng([int(seed), 0x1A6E])
-        self.weights = rng.standard_normal((n_in, self.dim)) / np.sqrt(3.0 * self.dim)
+    n_in = 3 * _THUMB * _THUMB + _GRAD * _GRAD + 3 * _BINS
+    features_norm = 3.0  # three unit-norm views
+    stream = 0x1A6E
 
     def features(self, upright: np.ndarray) -> np.ndarray:
         """The three concatenated unit-norm views (before the projection)."""
@@ -81,16 +104,9 @@ class ImageEncoder:
             ]
         )
 
-    def __call__(self, upright: np.ndarray) -> np.ndarray:
-        return (self.features(upright) @ self.weights).astype(np.float32)
 
-
-class TextEncoder:
+class TextEncoder(_Projection):
     """A fixed random projection of hashed word and character n-gram counts.
-
-    Args:
-        dim: output dimension.
-        seed: seed of the projection matrix.
 
     Example:
         >>> enc = TextEncoder(32, seed=0)
@@ -99,10 +115,9 @@ class TextEncoder:
         (True, (32,))
     """
 
-    def __init__(self, dim: int, seed: int = 0):
-        self.dim = _check_dim(dim, "d_embed")
-        rng = np.random.default_rng([int(seed), 0x7E47])
-        self.weights = rng.standard_normal((_BUCKETS, self.dim)) / np.sqrt(self.dim)
+    n_in = _BUCKETS
+    features_norm = 1.0  # L2-normalised counts
+    stream = 0x7E47
 
     @staticmethod
     def ngrams(text: str) -> list[str]:
@@ -115,16 +130,13 @@ class TextEncoder:
             grams += [f"c:{padded[i : i + 3]}" for i in range(len(padded) - 2)]
         return grams
 
-    def counts(self, text: str) -> np.ndarray:
-        """The L2-normalised bucket counts (4096,)."""
+    def features(self, text: str) -> np.ndarray:
+        """The L2-normalised bucket counts (4096,) (before the projection)."""
         counts = np.zeros(_BUCKETS)
         for gram in self.ngrams(text):
             counts[zlib.crc32(gram.encode()) % _BUCKETS] += 1.0
         n = np.linalg.norm(counts)
         return counts / n if n > 0 else counts
-
-    def __call__(self, text: str) -> np.ndarray:
-        return (self.counts(text) @ self.weights).astype(np.float32)
 
 
 def _check_dim(dim, name: str) -> int:

@@ -126,10 +126,10 @@ class PickAndPlace:
                 z = max(rim_top + grasp.CLEARANCE, min(eef[2], grasp.CARRY_Z))
                 waypoint = np.array([*grasp_xy, z])
                 turned = np.linalg.norm(grasp.rotation_error(hold, rotation)) < 0.05
-                done = _reached(eef, waypoint, 0.008) and turned
+                done = grasp.reached(eef, waypoint, 0.008) and turned
             elif phase == "descend":
                 waypoint = np.array([*grasp_xy, rim_top - grasp.GRASP_DEPTH])
-                done = _reached(eef, waypoint, 0.004) or self.phase_steps > 30
+                done = grasp.reached(eef, waypoint, 0.004) or self.phase_steps > 30
             else:
                 waypoint = np.array([*grasp_xy, rim_top - grasp.GRASP_DEPTH])
                 gripper_open = False
@@ -149,8 +149,8 @@ class PickAndPlace:
             if goal is not None:
                 waypoint = np.array([*(goal[:2] + self._offset[:2]), self._carry_z])
                 # The stretched arm may stop short of a far goal: close enough will do.
-                near = _reached(eef[:2], waypoint[:2], 0.015)
-                done = _reached(eef[:2], waypoint[:2], 0.006) or (near and self._stalled())
+                near = grasp.reached(eef[:2], waypoint[:2], 0.015)
+                done = grasp.reached(eef[:2], waypoint[:2], 0.006) or (near and self._stalled())
             else:
                 waypoint = np.array([*eef[:2], self._carry_z])
         elif phase == "lower":
@@ -188,15 +188,6 @@ class PickAndPlace:
         return bool(np.linalg.norm(self._trail[-1] - self._trail[-1 - _STALL_STEPS]) < _STALL_M)
 
     def _fingers_settled(self, fingers: np.ndarray) -> bool:
-        """Whether the fingers stopped moving (closed on the rim, or fully open)."""
-        settled = (
-            self.phase_steps >= 4
-            and self._fingers is not None
-            and float(np.max(np.abs(fingers - self._fingers))) < 2e-4
-        )
+        settled = grasp.fingers_settled(self._fingers, fingers, self.phase_steps)
         self._fingers = fingers
         return settled
-
-
-def _reached(current, target, tol: float) -> bool:
-    return bool(np.linalg.norm(np.asarray(target) - np.asarray(current)) < tol)

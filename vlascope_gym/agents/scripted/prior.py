@@ -12,16 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vlascope_gym.envs.objects import (
-    BOWL_HEIGHT,
-    BOWL_RIM_RADIUS,
-    BOWL_WALL,
-    CookieBox,
-    FlatStove,
-    Plate,
-    Ramekin,
-    WoodenCabinet,
-)
+from vlascope_gym.envs import objects
+from vlascope_gym.envs.objects import BOWL_HEIGHT, BOWL_RIM_RADIUS, BOWL_WALL
 from vlascope_gym.envs.tasks import TABLE_OFFSET, TABLE_REGIONS
 
 __all__ = [
@@ -65,21 +57,21 @@ TABLE_CENTER = np.array([TABLE_REGIONS["table_center"].center[0], 0.0]) + TABLE_
 """World ``(x, y)`` of "the table center" as the tasks use it (its region's centre)."""
 
 PLATE_TOP = TABLE_Z + 0.006  # the flat disc a bowl rests on (its rim is 8 mm higher)
-PLATE_RADIUS = Plate.RADIUS
-RAMEKIN_RADIUS = Ramekin.RADIUS
-RAMEKIN_TOP = TABLE_Z + Ramekin.HEIGHT
-BOX_HALF = CookieBox.HALF_SIZE
+PLATE_RADIUS = objects.Plate.RADIUS
+RAMEKIN_RADIUS = objects.Ramekin.RADIUS
+RAMEKIN_TOP = TABLE_Z + objects.Ramekin.HEIGHT
+BOX_HALF = objects.CookieBox.HALF_SIZE
 BOX_TOP = TABLE_Z + 2 * BOX_HALF[2]  # it lies flat
 BOX_YAW = float(np.mean(TABLE_REGIONS["box"].yaw))
-STOVE_HALF = FlatStove.HALF_SIZE
+STOVE_HALF = objects.FlatStove.HALF_SIZE
 STOVE_TOP = TABLE_Z + 2 * STOVE_HALF[2]
 STOVE_GLASS_HALF = (STOVE_HALF[0] - 0.006, STOVE_HALF[1] - 0.006)  # the dark glass on top
-CABINET_HALF = WoodenCabinet.HALF_SIZE
+CABINET_HALF = objects.WoodenCabinet.HALF_SIZE
 CABINET_TOP = TABLE_Z + 2 * CABINET_HALF[2]
 CABINET_YAW = float(np.mean(TABLE_REGIONS["cabinet"].yaw))
 """The cabinet's usual yaw: its front (local +x, where the drawer opens) faces the robot."""
-DRAWER_HALF = WoodenCabinet.DRAWER_HALF
-DRAWER_OPEN = WoodenCabinet.DRAWER_OPEN  # how far the tasks open it (m)
+DRAWER_HALF = objects.WoodenCabinet.DRAWER_HALF
+DRAWER_OPEN = objects.WoodenCabinet.DRAWER_OPEN  # how far the tasks open it (m)
 DRAWER_FLOOR = TABLE_Z + 0.18  # the top drawer's floor, 8 cm below the cabinet's top face
 DRAWER_TOP = DRAWER_FLOOR - 0.006 + 2 * DRAWER_HALF[2]  # the drawer's walls' top edge
 

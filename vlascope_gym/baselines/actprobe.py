@@ -7,6 +7,7 @@ Rebuilt from its authors' description in the harness's interface (``fit(rollouts
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -73,6 +74,7 @@ def actprobe_loss(net: _ActProbeNet, batch: Sequences) -> torch.Tensor:
     return (per_step * batch.mask).sum() / batch.mask.sum()
 
 
+@dataclass(eq=False, repr=False, kw_only=True)  # parameters as fields, as NeuralBaseline
 class ActProbe(NeuralBaseline):
     """ActProbe failure predictor.
 
@@ -109,39 +111,18 @@ class ActProbe(NeuralBaseline):
         >>> risk = s.update(step.command, step.representation, action=step.action)  # doctest: +SKIP
     """
 
-    def __init__(
-        self,
-        *,
-        epochs: int = 400,
-        train_epochs: int | None = None,
-        batch_size: int = 64,
-        lr: float = 1e-3,
-        weight_decay: float = 1e-4,
-        dropout: float = 0.4,
-        clip_grad_norm: float = 1.0,
-        patience: int = 50,
-        hidden_size: int = 32,
-        instruction_size: int = 16,
-        embedding_dim: int = DEFAULT_DIM,
-        action_source: str = "actions",
-        seed: int = 0,
-        progress: bool = False,
-    ) -> None:
-        self.epochs = epochs
-        self.train_epochs = train_epochs
-        self.batch_size = batch_size
-        self.lr = lr
-        self.weight_decay = weight_decay
-        self.dropout = dropout
-        self.clip_grad_norm = clip_grad_norm
-        self.patience = patience
-        self.hidden_size = hidden_size
-        self.instruction_size = instruction_size
-        self.embedding_dim = embedding_dim
-        self.action_source = action_source
-        self.seed = seed
-        self.progress = progress
-        self._validate_params()
+    epochs: int = 400
+    train_epochs: int | None = None
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    dropout: float = 0.4
+    clip_grad_norm: float = 1.0
+    patience: int = 50
+    hidden_size: int = 32
+    instruction_size: int = 16
+    embedding_dim: int = DEFAULT_DIM
+    action_source: str = "actions"
 
     def _validate_params(self) -> None:
         for name in ("epochs", "batch_size", "patience", "hidden_size", "instruction_size"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import KW_ONLY, dataclass
 
 import numpy as np
 from sklearn.base import BaseEstimator
@@ -31,6 +32,9 @@ from vlascope_gym.taxonomy import SHIFT_TYPES, check_shift_type
 CONTEXTS = (None, "instruction", "type")
 
 
+# The parameters as dataclass fields: the generated __init__ stores them (scikit-learn's
+# get_params reads them from its signature); equality and repr stay BaseEstimator's.
+@dataclass(eq=False, repr=False)
 class ContextLogistic(BaseEstimator):
     """A shared logistic regression on ``[action features (14), context]``.
 
@@ -51,22 +55,15 @@ class ContextLogistic(BaseEstimator):
         >>> risk = s.update(step.command, step.representation)                 # doctest: +SKIP
     """
 
-    def __init__(
-        self,
-        context: str | None = None,
-        C: float = 1.0,
-        *,
-        k_min: int = 10,
-        tol: float = 1e-4,
-        max_iter: int = 3000,
-        embedding_dim: int = DEFAULT_DIM,
-    ) -> None:
-        self.context = context
-        self.C = C
-        self.k_min = k_min
-        self.tol = tol
-        self.max_iter = max_iter
-        self.embedding_dim = embedding_dim
+    context: str | None = None
+    C: float = 1.0
+    _: KW_ONLY
+    k_min: int = 10
+    tol: float = 1e-4
+    max_iter: int = 3000
+    embedding_dim: int = DEFAULT_DIM
+
+    def __post_init__(self) -> None:
         self._validate_params()
 
     def _validate_params(self) -> None:

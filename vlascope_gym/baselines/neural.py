@@ -238,13 +238,30 @@ def train_network(
     return log
 
 
+# The parameters as dataclass fields: the generated __init__ stores them (scikit-learn's
+# get_params reads them from its signature); equality and repr stay BaseEstimator's.
+@dataclass(eq=False, repr=False, kw_only=True)
 class NeuralBaseline(BaseEstimator):
     """Common behaviour of the PyTorch baselines (scikit-learn style).
 
-    Subclasses define ``_step_inputs(rollout)`` (the ``(T, D)`` per-step inputs), build
-    ``net_`` in ``fit`` and implement ``_forward_scores(sequences)`` (``(N, T)`` readout
-    scores) and ``session``.
+    Subclasses, dataclasses too, add their parameters as fields and check them in
+    ``_validate_params`` (run at construction and again by ``fit``), define
+    ``_step_inputs(rollout)`` (the ``(T, D)`` per-step inputs), build ``net_`` in ``fit``
+    and implement ``_forward_scores(sequences)`` (``(N, T)`` readout scores) and ``session``.
+
+    Args:
+        seed: seeds the weight initialisation, the dropout masks and the batch order.
+        progress: show a tqdm bar over epochs.
     """
+
+    seed: int = 0
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        self._validate_params()
+
+    def _validate_params(self) -> None:
+        raise NotImplementedError
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "net_"):

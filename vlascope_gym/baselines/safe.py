@@ -10,6 +10,8 @@ raised once the score has crossed the threshold). Needs torch.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -29,6 +31,7 @@ from vlascope_gym.baselines.neural import (
 from vlascope_gym.scoring.rollout import Rollout
 
 
+@dataclass(eq=False, repr=False, kw_only=True)  # parameters as fields, as NeuralBaseline
 class _SafeBaseline(NeuralBaseline):
     """Shared parameters, data handling and training of the two SAFE variants.
 
@@ -43,27 +46,12 @@ class _SafeBaseline(NeuralBaseline):
     ``d_h = 4096``).
     """
 
-    default_lr: float = 1e-3
-
-    def __init__(
-        self,
-        *,
-        lr: float | None = None,
-        lam: float = 1.0,
-        epochs: int = 1000,
-        batch_size: int = 512,
-        hidden_size: int = 256,
-        seed: int = 0,
-        progress: bool = False,
-    ) -> None:
-        self.lr = lr
-        self.lam = lam
-        self.epochs = epochs
-        self.batch_size = batch_size
-        self.hidden_size = hidden_size
-        self.seed = seed
-        self.progress = progress
-        self._validate_params()
+    lr: float | None = None
+    lam: float = 1.0
+    epochs: int = 1000
+    batch_size: int = 512
+    hidden_size: int = 256
+    default_lr: ClassVar[float] = 1e-3
 
     def _validate_params(self) -> None:
         for name in ("epochs", "batch_size", "hidden_size"):
@@ -195,24 +183,36 @@ class SafeMLP(_SafeBaseline):
         return SafeMLPSession
 
 
-class SafeMLPSession:
-    """SAFE-MLP's streaming state: the running sum of step scores and its running max."""
+class _SafeSession:
+    """What the two SAFE sessions share: the running max of a per-step score (the readout).
 
-    def __init__(self, model: SafeMLP) -> None:
+    Subclasses implement ``_score(h)``, the score after the step with representation ``h``
+    (updating their own state); ``update`` checks ``h`` before anything changes.
+    """
+
+    def __init__(self, model: _SafeBaseline) -> None:
         self._model = model
-        self._sum = 0.0
         self._max = -np.inf
         self.step = 0
 
     def update(self, command=None, representation=None, action=None) -> float:
         h = self._model._representation(representation)
         with torch.inference_mode():
-            p = float(self._model.net_(h[None]).item())
-        # Summed in float64 here, in float32 by torch.cumsum offline: equal to ~1e-6.
-        self._sum += p
-        self._max = max(self._max, self._sum)
+            score = self._score(h)
+        self._max = max(self._max, score)
         self.step += 1
         return self._max
+
+
+class SafeMLPSession(_SafeSession):
+    """SAFE-MLP's streaming state: the running sum of step scores and its running max."""
+
+    _sum = 0.0
+
+    def _score(self, h: torch.Tensor) -> float:
+        # Summed in float64 here, in float32 by torch.cumsum offline: equal to ~1e-6.
+        self._sum += float(self._model.net_(h[None]).item())
+        return self._sum
 
 
 class _LSTMNet(nn.Module):
@@ -260,20 +260,11 @@ class SafeLSTM(_SafeBaseline):
         return SafeLSTMSession
 
 
-class SafeLSTMSession:
+class SafeLSTMSession(_SafeSession):
     """SAFE-LSTM's streaming state: the LSTM state and the running max of ``p_t``."""
 
-    def __init__(self, model: SafeLSTM) -> None:
-        self._model = model
-        self._state = None
-        self._max = -np.inf
-        self.step = 0
+    _state = None
 
-    def update(self, command=None, representation=None, action=None) -> float:
-        h = self._model._representation(representation)
-        with torch.inference_mode():
-            logits, state = self._model.net_(h[None, None], self._state)
-        self._state = state
-        self._max = max(self._max, float(torch.sigmoid(logits).item()))
-        self.step += 1
-        return self._max
+    def _score(self, h: torch.Tensor) -> float:
+        logits, self._state = self._model.net_(h[None, None], self._state)
+        return float(torch.sigmoid(logits).item())

@@ -232,7 +232,7 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
 
         from vlascope_gym.envs.meshes import check_visual_quality
         from vlascope_gym.envs.rendering import scene_xml
-        from vlascope_gym.envs.scene import controller_config
+        from vlascope_gym.envs.scene import suite_options
 
         check_visual_quality(visual_quality)
         check_render_args(
@@ -250,16 +250,9 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
         suite_env = robosuite.make(
             env_name,
             robots=robots,
-            controller_configs=controller_config(),
-            has_renderer=False,
             has_offscreen_renderer=False,
-            use_camera_obs=False,
             use_object_obs=False,
-            ignore_done=True,
-            hard_reset=False,
-            horizon=10**9,
-            control_freq=20,
-            renderer="mujoco",
+            **suite_options(),
         )
         # robosuite compiles the model and creates its render context while it builds the env;
         # the render settings and the low-poly meshes must be in the model before that

@@ -17,7 +17,7 @@ shape is a cup), the drawer is an open tray on a slide joint.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from robosuite.models.objects import CompositeBodyObject, CompositeObject
@@ -78,24 +78,28 @@ def _material(texture: str, name: str, repeat: str = "1 1", specular: float = 0.
 class _Geoms:
     """Accumulates geoms (centre-relative) in the argument layout ``CompositeObject`` takes."""
 
-    types: list = field(default_factory=list)
-    sizes: list = field(default_factory=list)
-    locations: list = field(default_factory=list)
-    quats: list = field(default_factory=list)
-    names: list = field(default_factory=list)
-    rgbas: list = field(default_factory=list)
-    materials: list = field(default_factory=list)
+    geom_types: list = field(default_factory=list)
+    geom_sizes: list = field(default_factory=list)
+    geom_locations: list = field(default_factory=list)
+    geom_quats: list = field(default_factory=list)
+    geom_names: list = field(default_factory=list)
+    geom_rgbas: list = field(default_factory=list)
+    geom_materials: list = field(default_factory=list)
     obj_types: list = field(default_factory=list)
 
     def add(self, kind, size, pos, name, quat=None, rgba=None, material=None, obj_type="all"):
-        self.types.append(kind)
-        self.sizes.append(list(size))
-        self.locations.append(list(pos))
-        self.quats.append(None if quat is None else list(quat))
-        self.names.append(name)
-        self.rgbas.append(rgba)
-        self.materials.append(material)
+        self.geom_types.append(kind)
+        self.geom_sizes.append(list(size))
+        self.geom_locations.append(list(pos))
+        self.geom_quats.append(None if quat is None else list(quat))
+        self.geom_names.append(name)
+        self.geom_rgbas.append(rgba)
+        self.geom_materials.append(material)
         self.obj_types.append(obj_type)
+
+    def decal(self, kind, size, pos, name, rgba):
+        """A visual-only geom (a label, a stripe, a knob): drawn, never in contact."""
+        self.add(kind, size, pos, name, rgba=rgba, obj_type="visual")
 
     def ring(
         self,
@@ -134,17 +138,9 @@ class _Geoms:
             )
 
     def composite_kwargs(self) -> dict:
-        return dict(
-            geom_types=self.types,
-            geom_sizes=self.sizes,
-            geom_locations=self.locations,
-            geom_quats=self.quats,
-            geom_names=self.names,
-            geom_rgbas=self.rgbas,
-            geom_materials=self.materials,
-            obj_types=self.obj_types,
-            locations_relative_to_center=True,
-        )
+        """The fields (named as ``CompositeObject``'s arguments), centre-relative."""
+        kwargs = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {**kwargs, "locations_relative_to_center": True}
 
 
 class BlackBowl(CompositeObject):
@@ -163,7 +159,7 @@ class BlackBowl(CompositeObject):
         r_lip = BOWL_RIM_RADIUS - BOWL_WALL / 2
         g.ring("flank", 16, BOWL_BASE_RADIUS - 0.002, -h + 0.001, r_lip, -h + lip_bottom, BOWL_WALL)
         g.ring("lip", 16, r_lip, -h + lip_bottom - 0.002, r_lip, h, BOWL_WALL)
-        g.rgbas = [rgba] * len(g.types)
+        g.geom_rgbas = [rgba] * len(g.geom_types)
         super().__init__(
             name=name,
             total_size=[BOWL_RIM_RADIUS, BOWL_RIM_RADIUS, h],
@@ -186,7 +182,7 @@ class Plate(CompositeObject):
         g = _Geoms()
         g.add("cylinder", [self.FLAT_RADIUS + 0.004, 0.003], [0, 0, -h + 0.003], "disc", rgba=rgba)
         g.ring("rim", 20, self.FLAT_RADIUS, -h + 0.003, self.RADIUS - 0.002, h - 0.002, 0.004)
-        g.rgbas = [rgba] * len(g.types)
+        g.geom_rgbas = [rgba] * len(g.geom_types)
         super().__init__(
             name=name,
             total_size=[self.RADIUS, self.RADIUS, h],
@@ -211,13 +207,12 @@ class Ramekin(CompositeObject):
         g = _Geoms()
         g.add("cylinder", [self.RADIUS, h], [0, 0, 0], "body", obj_type="collision")
         g.add("cylinder", [self.RADIUS, h - 0.0005], [0, 0, -0.0005], "wall", rgba=white)
-        g.add(
+        g.decal(
             "cylinder",
             [self.RADIUS - 0.006, 0.0005],
             [0, 0, h - 0.0005],
             "inside",
             rgba=[0.78, 0.77, 0.74, 1.0],
-            obj_type="visual",
         )
         g.obj_types[1] = "visual"
         super().__init__(
@@ -238,22 +233,12 @@ class CookieBox(CompositeObject):
         g = _Geoms()
         g.add("box", [hx, hy, hz], [0, 0, 0], "box", rgba=[0.72, 0.12, 0.08, 1.0])
         # Printed label and stripes on the top face; visual only.
-        g.add(
-            "box",
-            [hx * 0.75, hy * 0.55, 0.0005],
-            [0, 0, hz],
-            "label",
-            rgba=[0.96, 0.86, 0.62, 1],
-            obj_type="visual",
+        g.decal(
+            "box", [hx * 0.75, hy * 0.55, 0.0005], [0, 0, hz], "label", rgba=[0.96, 0.86, 0.62, 1]
         )
         for i, y in enumerate((-0.8 * hy, 0.8 * hy)):
-            g.add(
-                "box",
-                [hx, 0.004, 0.0006],
-                [0, y, hz],
-                f"stripe{i}",
-                rgba=[0.35, 0.18, 0.08, 1],
-                obj_type="visual",
+            g.decal(
+                "box", [hx, 0.004, 0.0006], [0, y, hz], f"stripe{i}", rgba=[0.35, 0.18, 0.08, 1]
             )
         super().__init__(
             name=name,
@@ -278,13 +263,8 @@ class FlatStove(CompositeObject):
         steel = _material("SteelBrushed", "stove_steel", specular=0.5)
         g = _Geoms()
         g.add("box", [hx, hy, hz], [0, 0, 0], "base", material=steel.name, rgba=[0.5, 0.5, 0.52, 1])
-        g.add(
-            "box",
-            [hx - 0.006, hy - 0.006, 0.001],
-            [0, 0, hz],
-            "glass",
-            rgba=[0.05, 0.05, 0.06, 1],
-            obj_type="visual",
+        g.decal(
+            "box", [hx - 0.006, hy - 0.006, 0.001], [0, 0, hz], "glass", rgba=[0.05, 0.05, 0.06, 1]
         )
         cx, cy = self.COOK_REGION
         for i, (r, rgba) in enumerate(
@@ -295,22 +275,16 @@ class FlatStove(CompositeObject):
                 (0.022, [0.08, 0.07, 0.07, 1]),
             )
         ):
-            g.add(
-                "cylinder",
-                [r, 0.0006],
-                [cx, cy, hz + 0.0015 + 0.0002 * i],
-                f"ring{i}",
-                rgba=rgba,
-                obj_type="visual",
+            g.decal(
+                "cylinder", [r, 0.0006], [cx, cy, hz + 0.0015 + 0.0002 * i], f"ring{i}", rgba=rgba
             )
         for i, y in enumerate((-0.07, 0.07)):
-            g.add(
+            g.decal(
                 "cylinder",
                 [0.009, 0.004],
                 [-hx + 0.016, y, hz + 0.004],
                 f"knob{i}",
                 rgba=[0.8, 0.8, 0.82, 1],
-                obj_type="visual",
             )
         super().__init__(
             name=name,

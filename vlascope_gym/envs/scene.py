@@ -56,6 +56,7 @@ __all__ = [
     "ROBOT_INIT_QPOS",
     "AGENTVIEW_CAMERA",
     "controller_config",
+    "suite_options",
 ]
 
 ROBOT_INIT_QPOS = (0.0, -0.1610, 0.0, -2.4446, 0.0, 2.2268, np.pi / 4)
@@ -119,6 +120,23 @@ def controller_config() -> dict:
     return {"type": "BASIC", "body_parts": {"right": arm}}
 
 
+def suite_options() -> dict:
+    """The robosuite settings every env here is built with: LIBERO's controller at 20 Hz,
+    no on-screen renderer or robosuite camera observations (the adapter renders), no
+    horizon (the adapter counts steps), and ``hard_reset=False`` (a hard reset rebuilds the
+    simulation, and every sim handle a wrapper holds would go stale)."""
+    return {
+        "controller_configs": controller_config(),
+        "has_renderer": False,
+        "use_camera_obs": False,
+        "ignore_done": True,
+        "hard_reset": False,
+        "horizon": 10**9,
+        "control_freq": 20,
+        "renderer": "mujoco",
+    }
+
+
 def yaw_quat(yaw: float) -> np.ndarray:
     """The (w, x, y, z) quaternion of a rotation by ``yaw`` about world z."""
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
@@ -162,18 +180,11 @@ class LiberoSpatialScene(ManipulationEnv):
         self.table_offset = np.array(TABLE_OFFSET)
         super().__init__(
             robots="Panda",
-            controller_configs=controller_config(),
             initialization_noise=None,
-            use_camera_obs=False,
-            has_renderer=False,
             has_offscreen_renderer=has_offscreen_renderer,
             render_camera=None,
             render_gpu_device_id=render_gpu_device_id,
-            control_freq=20,
-            horizon=10**9,
-            ignore_done=True,
-            hard_reset=False,
-            renderer="mujoco",
+            **suite_options(),
         )
 
     # ----------------------------------------------------------------- model

@@ -13,9 +13,7 @@ simulator (robosuite), ``OpenVLAAgent`` and ``TinyVLA`` PyTorch and transformers
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from vlascope_gym import lazy
 from vlascope_gym.agents.base import AgentStep, VLAAgent
 from vlascope_gym.agents.registry import available, describe, make, register
 
@@ -29,23 +27,15 @@ _LAZY_EXPORTS = {
 _TORCH_MODULES = {"torch", "transformers", "tokenizers", "safetensors"}
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY_EXPORTS:
-        try:
-            module = importlib.import_module(_LAZY_EXPORTS[name])
-        except ImportError as exc:
-            if exc.name not in _TORCH_MODULES:
-                raise
-            raise ImportError(
-                f"vlascope_gym.agents.{name} needs PyTorch and transformers ({exc.name} is "
-                'missing): pip install "vlascope-gym[vla]"'
-            ) from exc
-        return getattr(module, name)
-    raise AttributeError(f"module 'vlascope_gym.agents' has no attribute {name!r}")
+def _torch_hint(name: str, exc: ImportError) -> None:
+    if exc.name in _TORCH_MODULES:
+        raise ImportError(
+            f"vlascope_gym.agents.{name} needs PyTorch and transformers ({exc.name} is "
+            'missing): pip install "vlascope-gym[vla]"'
+        ) from exc
 
 
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_LAZY_EXPORTS])
+__getattr__, __dir__ = lazy.exports(__name__, _LAZY_EXPORTS, on_import_error=_torch_hint)
 
 
 __all__ = [

@@ -19,7 +19,7 @@ Every failure predictor has ``fit(rollouts)`` (returns self), ``predict_rollout(
 
 from __future__ import annotations
 
-import importlib
+from vlascope_gym import lazy
 
 # Every name loads on first use (PEP 562): importing the package, or a light submodule
 # such as ``baselines.registry`` for ``vlascope --help``, pulls in neither scikit-learn
@@ -42,15 +42,7 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        module = importlib.import_module(f"{__name__}.{_EXPORTS[name]}")
-        return getattr(module, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_EXPORTS])
+__getattr__, __dir__ = lazy.exports(__name__, {k: f".{m}" for k, m in _EXPORTS.items()})
 
 
 __all__ = [

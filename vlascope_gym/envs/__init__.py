@@ -7,9 +7,7 @@ reads task specs stays fast.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from vlascope_gym import lazy
 from vlascope_gym.envs.hooks import SceneHook
 from vlascope_gym.envs.tasks import (
     LIBERO_SPATIAL_TASKS,
@@ -46,11 +44,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy.exports(__name__, _LAZY)

@@ -16,11 +16,9 @@ modules' objects.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
 import numpy as np
 
+from vlascope_gym import lazy
 from vlascope_gym.taxonomy import LEVELS
 
 
@@ -89,12 +87,7 @@ _MOVED = {
 """The tables' names as this module had them -> the type module that owns each now."""
 
 
-def __getattr__(name: str) -> Any:
-    # Resolved on first use: the type modules import this one for the level scale.
-    if name in _MOVED:
-        return getattr(importlib.import_module(f"vlascope_gym.perturb.{_MOVED[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_MOVED])
+# Resolved on first use: the type modules import this one for the level scale.
+__getattr__, __dir__ = lazy.exports(
+    __name__, {name: f"vlascope_gym.perturb.{m}" for name, m in _MOVED.items()}
+)

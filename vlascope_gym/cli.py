@@ -46,6 +46,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "the paper's evaluation of a store: tables and plots",
     ),
     "collect": ("vlascope_gym.commands.collect", "run the shift protocol, record every rollout"),
+    "demos": (
+        "vlascope_gym.commands.demos",
+        "record the oracle's demonstrations (frames included) for behaviour cloning",
+    ),
+    "bc": ("vlascope_gym.commands.bc", "train TinyVLA by behaviour cloning on demonstrations"),
     "bench": (
         "vlascope_gym.commands.bench",
         "list or run the speed benchmarks of a source checkout",

@@ -154,6 +154,47 @@ def _bounds(values: Any, where: str) -> np.ndarray:
     return q
 
 
+def normalize(command: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
+    """OpenVLA's training-side ``BOUNDS_Q99`` normalisation, the inverse of
+    :func:`unnormalize`: ``clip(2 (a - q01) / (q99 - q01 + 1e-8) - 1, -1, 1)`` where
+    ``mask``, else ``a`` as it is (the gripper)."""
+    a = np.asarray(command, dtype=np.float64)
+    q01, q99 = stats["q01"], stats["q99"]
+    scaled = np.clip(2.0 * (a - q01) / (q99 - q01 + 1e-8) - 1.0, -1.0, 1.0)
+    return np.where(stats["mask"], scaled, a)
+
+
+def dataset_statistics(trajectories: list[np.ndarray], normalize_gripper: bool = False) -> dict:
+    """OpenVLA's ``dataset_statistics.json`` entry for a set of ``(T, 7)`` command arrays:
+    per-dimension ``mean``, ``std``, ``max``, ``min``, ``q01`` and ``q99`` over every
+    transition (as ``get_dataset_statistics`` computes them), the normalisation ``mask``
+    (every dimension but the gripper, whose [0, 1] value is binned as it is), and the counts.
+    """
+    if not trajectories:
+        raise ValueError("dataset_statistics needs at least one trajectory")
+    for i, t in enumerate(trajectories):
+        t = np.asarray(t)
+        if t.ndim != 2 or t.shape[1] != 7 or len(t) == 0:
+            raise ValueError(f"trajectory {i} must be a non-empty (T, 7) array, got {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"trajectory {i} has non-finite commands")
+    actions = np.concatenate([np.asarray(t, dtype=np.float64) for t in trajectories])
+    mask = [True] * 6 + [bool(normalize_gripper)]
+    return {
+        "action": {
+            "mean": actions.mean(0).tolist(),
+            "std": actions.std(0).tolist(),
+            "max": actions.max(0).tolist(),
+            "min": actions.min(0).tolist(),
+            "q01": np.quantile(actions, 0.01, axis=0).tolist(),
+            "q99": np.quantile(actions, 0.99, axis=0).tolist(),
+            "mask": mask,
+        },
+        "num_transitions": int(len(actions)),
+        "num_trajectories": int(len(trajectories)),
+    }
+
+
 def unnormalize(normalized: np.ndarray, stats: Mapping[str, np.ndarray]) -> np.ndarray:
     """Restore the command scale: ``q01 + (u + 1) / 2 * (q99 - q01)`` where ``mask``, else u."""
     u = np.asarray(normalized, dtype=np.float64)

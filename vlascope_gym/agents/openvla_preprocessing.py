@@ -116,26 +116,52 @@ def center_crop(
     ``convert_image_dtype`` gives it (``x / 255``), and back with ``convert_image_dtype(...,
     saturate=True)`` (``trunc(clip(v, 0, 1) * 255.5)``).
     """
+    return crop_and_resize(image, scale, (0.5, 0.5), size)
+
+
+def random_crop(
+    image: np.ndarray,
+    rng: np.random.Generator,
+    scale: float = CENTER_CROP_SCALE,
+    size: int = OPENVLA_IMAGE_SIZE,
+) -> np.ndarray:
+    """OpenVLA's fine-tuning augmentation: a box of area ``scale`` (square, as its
+    ``random_resized_crop`` with ratio 1) at a uniformly random place, resized as
+    :func:`center_crop` resizes; the test-time center crop is its mean position."""
+    return crop_and_resize(image, scale, (float(rng.random()), float(rng.random())), size)
+
+
+def crop_and_resize(
+    image: np.ndarray, scale: float, where: tuple[float, float], size: int = OPENVLA_IMAGE_SIZE
+) -> np.ndarray:
+    """The square box of area ``scale`` placed at ``where`` = (row, column) fractions of the
+    free margin (0: top/left edge, 0.5: centred, 1: bottom/right edge), bilinear to
+    ``size`` with ``tf.image.crop_and_resize``'s arithmetic (see :func:`center_crop`)."""
     image = _check_image(image)
     if not 0.0 < scale <= 1.0:
         raise ValueError(f"scale is the crop's area fraction and must be in (0, 1], got {scale}")
+    if len(where) != 2 or not all(0.0 <= w <= 1.0 for w in where):
+        raise ValueError(f"where must be two fractions in [0, 1], got {where!r}")
     img = image.astype(np.float32) * np.float32(1.0 / 255.0)
     side = np.clip(np.sqrt(np.float32(scale)), 0, 1).astype(np.float32)
-    offset = (np.float32(1.0) - side) / np.float32(2.0)
 
-    def sample_coords(length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        start, end = offset, offset + side
+    def sample_coords(length: int, at: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        start = (np.float32(1.0) - side) * np.float32(at)
+        end = start + side
         step = (end - start) * np.float32(length - 1) / np.float32(size - 1)
         coords = start * np.float32(length - 1) + np.arange(size, dtype=np.float32) * step
         lo = np.floor(coords).astype(np.int64)
-        hi = np.ceil(coords).astype(np.int64)
+        hi = np.minimum(np.ceil(coords).astype(np.int64), length - 1)
         return lo, hi, (coords - lo).astype(np.float32)
 
-    top, bottom, y_lerp = sample_coords(image.shape[0])
-    left, right, x_lerp = sample_coords(image.shape[1])
+    top, bottom, y_lerp = sample_coords(image.shape[0], where[0])
+    left, right, x_lerp = sample_coords(image.shape[1], where[1])
     x_lerp = x_lerp[None, :, None]
-    upper = img[top][:, left] + (img[top][:, right] - img[top][:, left]) * x_lerp
-    lower = img[bottom][:, left] + (img[bottom][:, right] - img[bottom][:, left]) * x_lerp
+    # Each row and column gathered once (the arithmetic is crop_and_resize's, unchanged).
+    img_top, img_bottom = img[top], img[bottom]
+    top_left, bottom_left = img_top[:, left], img_bottom[:, left]
+    upper = top_left + (img_top[:, right] - top_left) * x_lerp
+    lower = bottom_left + (img_bottom[:, right] - bottom_left) * x_lerp
     cropped = upper + (lower - upper) * y_lerp[:, None, None]
     scaled = np.clip(cropped, 0.0, 1.0) * np.float32(255.5)
     return np.clip(scaled, 0, 255).astype(np.uint8)

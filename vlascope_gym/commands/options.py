@@ -28,24 +28,37 @@ def parse_tasks(text: str) -> list[int]:
     from vlascope_gym.envs.tasks import LIBERO_SPATIAL_TASKS
 
     valid = {t.task_id for t in LIBERO_SPATIAL_TASKS}
-    tasks: set[int] = set()
+    where = f"the built-in scene's {len(valid)} LIBERO-Spatial tasks"
+    return parse_id_ranges(text, valid, "task ids", where)
+
+
+def parse_init_states(text: str) -> list[int]:
+    """``"0-39"`` or ``"0,5,7"`` to a sorted list of distinct initial-state ids (0-49)."""
+    from vlascope_gym.runs.demos import N_INIT_STATES
+
+    valid = set(range(N_INIT_STATES))
+    return parse_id_ranges(text, valid, "init states", f"each task's {N_INIT_STATES} fixed states")
+
+
+def parse_id_ranges(text: str, valid: set[int], what: str, where: str) -> list[int]:
+    """Ids and ranges (``"0-4,7"``) to a sorted list of distinct ids, each in ``valid``."""
+    ids: set[int] = set()
     for part in str(text).split(","):
         m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
         if not m or (m[2] is not None and int(m[2]) < int(m[1])):
             raise argparse.ArgumentTypeError(
-                f"tasks must be ids or ranges like 0-9, 0,3,5 or 0-4,7; got {text!r}"
+                f"{what} must be ids or ranges like 0-9, 0,3,5 or 0-4,7; got {text!r}"
             )
-        tasks.update(range(int(m[1]), int(m[2] or m[1]) + 1))
-    if not tasks <= valid:
-        bad = sorted(tasks - valid)
+        ids.update(range(int(m[1]), int(m[2] or m[1]) + 1))
+    if not ids <= valid:
+        bad = sorted(ids - valid)
         shown = ", ".join(map(str, bad[:3])) + (
             f", ... ({len(bad)} in all)" if len(bad) > 3 else ""
         )
         raise argparse.ArgumentTypeError(
-            f"task ids must be in {min(valid)}-{max(valid)} (the built-in scene's "
-            f"{len(valid)} LIBERO-Spatial tasks); {text!r} has {shown}"
+            f"{what} must be in {min(valid)}-{max(valid)} ({where}); {text!r} has {shown}"
         )
-    return sorted(tasks)
+    return sorted(ids)
 
 
 def parse_types(text: str) -> tuple[str, ...]:

@@ -74,7 +74,34 @@ def _check_count(name: str, value: object) -> int:
     return int(value)
 
 
-class ShiftSampler:
+class EpisodeList:
+    """A protocol's fixed list of :class:`EpisodeSpec` (``self.specs``), as a sequence."""
+
+    specs: tuple[EpisodeSpec, ...]
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def __iter__(self) -> Iterator[EpisodeSpec]:
+        return iter(self.specs)
+
+    def __getitem__(self, index: int) -> EpisodeSpec:
+        return self.specs[index]
+
+    def counts(self) -> Counter:
+        """Episodes per category (``"id"`` and each shift type)."""
+        return Counter(s.type for s in self.specs)
+
+    def to_dicts(self) -> list[dict[str, Any]]:
+        return [s.to_dict() for s in self.specs]
+
+    def digest(self) -> str:
+        """SHA-256 of the list as canonical JSON: equal digests, equal protocols."""
+        text = json.dumps(self.to_dicts(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+class ShiftSampler(EpisodeList):
     """The protocol of ``len(tasks) * (id_per_task + 7 * ood_per_type)`` episode specs.
 
     Args:
@@ -168,27 +195,6 @@ class ShiftSampler:
                 )
                 for init, level, seed in triples:
                     yield EpisodeSpec(task, init, shift, level, seed)
-
-    def __len__(self) -> int:
-        return len(self.specs)
-
-    def __iter__(self) -> Iterator[EpisodeSpec]:
-        return iter(self.specs)
-
-    def __getitem__(self, index: int) -> EpisodeSpec:
-        return self.specs[index]
-
-    def counts(self) -> Counter:
-        """Episodes per category (``"id"`` and each shift type)."""
-        return Counter(s.type for s in self.specs)
-
-    def to_dicts(self) -> list[dict[str, Any]]:
-        return [s.to_dict() for s in self.specs]
-
-    def digest(self) -> str:
-        """SHA-256 of the list as canonical JSON: equal digests, equal protocols."""
-        text = json.dumps(self.to_dicts(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def get_params(self) -> dict[str, Any]:
         return {

@@ -98,7 +98,9 @@ class CollectConfig:
         max_steps: the action budget (LIBERO-Spatial's is 220).
         visual_quality: the env's ``"fast"`` (low-poly visual meshes) or ``"full"``.
         record_frames: also store the JPEG frames of each rollout.
+        jpeg_quality: the stored frames' JPEG quality (1-100).
         protocol: the sampler's parameters (stored in ``dataset.json``).
+        protocol_name: what kind of protocol it is (``"ShiftSampler"``, ``"DemoProtocol"``).
     """
 
     out: str
@@ -111,7 +113,9 @@ class CollectConfig:
     max_steps: int = 220
     visual_quality: str = "fast"
     record_frames: bool = False
+    jpeg_quality: int = 90
     protocol: dict | None = None
+    protocol_name: str = "ShiftSampler"
 
     def __post_init__(self) -> None:
         from vlascope_gym.agents.registry import entry
@@ -162,7 +166,7 @@ class CollectConfig:
         lists (an episode's spec does not depend on them), so that collections of other tasks
         or types can join a store."""
         params = {k: v for k, v in (self.protocol or {}).items() if k not in ("tasks", "types")}
-        return {"protocol": "ShiftSampler", **params}
+        return {"protocol": self.protocol_name, **params}
 
 
 @dataclass(frozen=True)
@@ -233,7 +237,10 @@ class EpisodeRunner:
         rid = rollout_id(spec)
 
         def record(shifted):
-            return RolloutRecorder(shifted, agent=agent, record_frames=c.record_frames, **store)
+            frames = {"record_frames": c.record_frames}
+            if writer is None:
+                frames["jpeg_quality"] = c.jpeg_quality
+            return RolloutRecorder(shifted, agent=agent, **frames, **store)
 
         end = run_episode(env, agent, spec, wrap=record, options={"rollout_id": rid})
         return EpisodeResult(rid, spec.type, bool(end.info["success"]), int(end.info["step"]))
@@ -257,6 +264,7 @@ def collect(
     shard: tuple[int, int] = (1, 1),
     limit: int | None = None,
     record_frames: bool = False,
+    jpeg_quality: int = 90,
     progress: bool = True,
     ray: str | None = None,
     gpus_per_worker: float = 0.0,
@@ -265,7 +273,9 @@ def collect(
     """Run the episodes of ``protocol`` (this shard of it) that ``out`` does not hold yet.
 
     Args:
-        protocol: a :class:`~vlascope_gym.perturb.ShiftSampler`.
+        protocol: a :class:`~vlascope_gym.perturb.ShiftSampler` (or any protocol with
+            ``specs``, ``seed`` and ``get_params()``, e.g.
+            :class:`~vlascope_gym.runs.demos.DemoProtocol`).
         out: the store directory (created if needed).
         agent: ``"scripted"``, ``"oracle"`` or ``"openvla"`` (with ``checkpoint``).
         visual_quality: ``"fast"`` (low-poly visual meshes, same physics) or ``"full"``.
@@ -274,6 +284,7 @@ def collect(
         shard: ``(I, N)``: this run's share of the protocol (see :func:`shard_specs`).
         limit: record at most this many new rollouts, then stop (resume later).
         record_frames: store JPEG frames too.
+        jpeg_quality: their JPEG quality (1-100).
         progress: show a progress bar (rollouts done, success rate so far, ETA).
         ray: a Ray cluster address (``"HEAD:6379"``), or ``"local"`` to start a Ray runtime
             on this machine (loopback only) for this call; ``None`` runs without Ray. A
@@ -296,6 +307,7 @@ def collect(
 
     from vlascope_gym.atomic import remove_partial_files
     from vlascope_gym.data.dataset import list_rollout_ids
+    from vlascope_gym.data.frames import check_jpeg_quality
     from vlascope_gym.data.store_lock import CollectLock
     from vlascope_gym.data.writer import RolloutWriter
     from vlascope_gym.envs.meshes import check_visual_quality
@@ -320,7 +332,9 @@ def collect(
         max_steps=max_steps,
         visual_quality=check_visual_quality(visual_quality),
         record_frames=record_frames,
+        jpeg_quality=check_jpeg_quality(jpeg_quality),
         protocol=protocol.get_params(),
+        protocol_name=type(protocol).__name__,
     )
     out = Path(out)
     # Fail now, not in a worker, if the store holds another kind of data.

@@ -14,7 +14,12 @@ from PIL import Image
 from vlascope_gym.agents.action_tokens import EMPTY_TOKEN_ID, LLAMA_VOCAB_SIZE, N_ACTION_BINS
 from vlascope_gym.agents.tinyvla.configuration import TinyVLAConfig, tiny_llama_config
 from vlascope_gym.agents.tinyvla.modeling import TinyVLAForActionPrediction
-from vlascope_gym.agents.tinyvla.processing import TinyVLAImageProcessor, TinyVLAProcessor
+from vlascope_gym.agents.tinyvla.processing import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    TinyVLAImageProcessor,
+    TinyVLAProcessor,
+)
 from vlascope_gym.agents.tinyvla.tokenizer import build_tokenizer
 
 DEFAULT_UNNORM_KEY = "libero_spatial_no_noops"
@@ -67,6 +72,16 @@ class TinyVLA:
         num_heads: attention heads (must divide ``hidden_size``).
         vision_dim: width of each of the two patch featurizers.
         norm_stats: action statistics; default :data:`DEFAULT_NORM_STATS`.
+        patch_size: patch side in pixels of the 224 px image (14 as OpenVLA's ViTs: 256
+            image tokens; 28: 64).
+        fused: two featurizers on a 6-channel input (OpenVLA's DINOv2 + SigLIP), or one.
+        tie_word_embeddings: share the input and output embeddings (halves the largest
+            matrices: the vocabulary is Llama's 32,064 rows).
+        initializer_range: standard deviation of the embeddings and position embeddings at
+            initialisation (1.0 suits an untrained test model; 0.02, as Llama's, a model to
+            train).
+        spread_action_rows: make the untrained model's greedy decoding emit varied action
+            tokens (see :meth:`_spread_action_rows`); off for a model about to be trained.
 
     Example:
         >>> import tempfile
@@ -85,12 +100,19 @@ class TinyVLA:
         num_heads: int = 4,
         vision_dim: int = 32,
         norm_stats: dict[str, Any] | None = None,
+        *,
+        patch_size: int = 14,
+        fused: bool = True,
+        tie_word_embeddings: bool = False,
+        initializer_range: float = 1.0,
+        spread_action_rows: bool = True,
     ) -> None:
         for name, value in (
             ("hidden_size", hidden_size),
             ("num_layers", num_layers),
             ("num_heads", num_heads),
             ("vision_dim", vision_dim),
+            ("patch_size", patch_size),
         ):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
@@ -99,20 +121,31 @@ class TinyVLA:
                 f"num_heads ({num_heads}) must divide hidden_size ({hidden_size}); e.g. pass "
                 f"num_heads=1 or a hidden_size that is a multiple of {num_heads}"
             )
+        if not np.isfinite(initializer_range) or not 0 < initializer_range <= 10:
+            raise ValueError(f"initializer_range must be in (0, 10], got {initializer_range!r}")
         self.seed = int(seed)
+        text_config = tiny_llama_config(hidden_size, num_layers, num_heads)
+        text_config["tie_word_embeddings"] = bool(tie_word_embeddings)
         self.config = TinyVLAConfig(
-            text_config=tiny_llama_config(hidden_size, num_layers, num_heads),
+            text_config=text_config,
             vision_dim=vision_dim,
+            patch_size=patch_size,  # TinyVLAConfig checks that it divides the image side
+            use_fused_vision_backbone=bool(fused),
             norm_stats=norm_stats if norm_stats is not None else DEFAULT_NORM_STATS,
+            initializer_range=float(initializer_range),
+            tie_word_embeddings=bool(tie_word_embeddings),
         )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
             model = TinyVLAForActionPrediction(self.config).eval()
         self.model = model
+        means, stds = (None, None) if fused else ([IMAGENET_MEAN], [IMAGENET_STD])
         self.processor = TinyVLAProcessor(
-            TinyVLAImageProcessor(image_size=self.config.image_size), build_tokenizer()
+            TinyVLAImageProcessor(image_size=self.config.image_size, means=means, stds=stds),
+            build_tokenizer(),
         )
-        self._spread_action_rows()
+        if spread_action_rows:
+            self._spread_action_rows()
 
     def _spread_action_rows(self) -> None:
         """Make greedy decoding of the untrained model emit varied action tokens.
@@ -194,7 +227,12 @@ class OpenVLAForActionPrediction(TinyVLAForActionPrediction):
     config_class = OpenVLAConfig
 """,
     "processing_prismatic.py": """\
-from vlascope_gym.agents.tinyvla.processing import TinyVLAImageProcessor, TinyVLAProcessor
+from vlascope_gym.agents.tinyvla.processing import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    TinyVLAImageProcessor,
+    TinyVLAProcessor,
+)
 
 
 class PrismaticImageProcessor(TinyVLAImageProcessor):

@@ -186,24 +186,12 @@ class TinyVLAForActionPrediction(PreTrainedModel):
             # Cached decoding: the image already sits in the KV cache.
             llm_inputs.update(attention_mask=None, past_key_values=past_key_values, labels=None)
         elif pixel_values is not None:
-            if input_ids.shape[0] != pixel_values.shape[0]:
-                raise ValueError(
-                    f"batch mismatch: {input_ids.shape[0]} prompts but {pixel_values.shape[0]} "
-                    "images; pass one image per prompt"
-                )
-            patches = self.projector(self.vision_backbone(pixel_values.to(self.dtype)))
-            patch_shape = patches.shape[:2]
-            text = self.get_input_embeddings()(input_ids)
-            llm_inputs["input_ids"] = None
-            llm_inputs["inputs_embeds"] = torch.cat([text[:, :1], patches, text[:, 1:]], dim=1)
-            if attention_mask is not None:
-                ones = attention_mask.new_ones(patch_shape)
-                llm_inputs["attention_mask"] = torch.cat(
-                    [attention_mask[:, :1], ones, attention_mask[:, 1:]], dim=1
-                )
-            if labels is not None:
-                ignore = labels.new_full(patch_shape, -100)
-                llm_inputs["labels"] = torch.cat([labels[:, :1], ignore, labels[:, 1:]], dim=1)
+            embeds, mask, labels = self.embed_multimodal(
+                input_ids, pixel_values, attention_mask, labels
+            )
+            llm_inputs.update(
+                input_ids=None, inputs_embeds=embeds, attention_mask=mask, labels=labels
+            )
         return self.language_model(
             **llm_inputs,
             position_ids=None,
@@ -212,6 +200,32 @@ class TinyVLAForActionPrediction(PreTrainedModel):
             output_hidden_states=output_hidden_states,
             return_dict=True,
         )
+
+    def embed_multimodal(
+        self,
+        input_ids: torch.LongTensor,
+        pixel_values: torch.Tensor,
+        attention_mask: torch.Tensor | None = None,
+        labels: torch.LongTensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.LongTensor | None]:
+        """Prismatic's multimodal input: the projected patches inserted after BOS, the
+        attention mask and labels extended to match (labels ``-100`` on the patches)."""
+        if input_ids.shape[0] != pixel_values.shape[0]:
+            raise ValueError(
+                f"batch mismatch: {input_ids.shape[0]} prompts but {pixel_values.shape[0]} "
+                "images; pass one image per prompt"
+            )
+        patches = self.projector(self.vision_backbone(pixel_values.to(self.dtype)))
+        patch_shape = patches.shape[:2]
+        text = self.get_input_embeddings()(input_ids)
+        embeds = torch.cat([text[:, :1], patches, text[:, 1:]], dim=1)
+        if attention_mask is not None:
+            ones = attention_mask.new_ones(patch_shape)
+            attention_mask = torch.cat([attention_mask[:, :1], ones, attention_mask[:, 1:]], 1)
+        if labels is not None:
+            ignore = labels.new_full(patch_shape, -100)
+            labels = torch.cat([labels[:, :1], ignore, labels[:, 1:]], dim=1)
+        return embeds, attention_mask, labels
 
     def prepare_inputs_for_generation(
         self,

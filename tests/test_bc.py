@@ -1,0 +1,261 @@
+"""Demonstrations (`vlascope demos`) and behaviour cloning (`vlascope bc`, `train_bc`).
+
+Real parts throughout: the oracle records demonstrations on the built-in scene (64 px to
+keep the test short) into a real store, TinyVLA trains on them with torch, and the
+checkpoint is loaded back through ``OpenVLAAgent.from_pretrained``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from vlascope_gym.agents.action_tokens import (  # noqa: E402
+    action_stats,
+    dataset_statistics,
+    normalize,
+    unnormalize,
+)
+from vlascope_gym.agents.openvla_preprocessing import (  # noqa: E402
+    center_crop,
+    crop_and_resize,
+    random_crop,
+)
+from vlascope_gym.cli import main  # noqa: E402
+from vlascope_gym.runs.demos import DemoProtocol, demo_summary  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def demo_store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "store"
+    argv = ["demos", "--tasks", "0", "--init-states", "0-1", "--camera-size", "64"]
+    assert main([*argv, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo_set(demo_store):
+    from vlascope_gym.agents.tinyvla.tokenizer import build_tokenizer
+    from vlascope_gym.training import load_demo_set
+
+    return load_demo_set(demo_store, build_tokenizer(), progress=False)
+
+
+SMALL = {
+    "hidden_size": 32,
+    "num_layers": 1,
+    "num_heads": 2,
+    "vision_dim": 16,
+    "patch_size": 56,
+    "batch_size": 8,
+    "warmup_steps": 2,
+    "lr": 3e-3,
+    "val_init_states": (1,),
+}
+
+
+# --------------------------------------------------------------------------- demos
+def test_demo_protocol_lists_one_episode_per_task_and_state():
+    p = DemoProtocol([0, 3], init_states=[4, 5, 6], seed=7)
+    assert [(s.task_id, s.init_state_id, s.type) for s in p][:4] == [
+        (0, 4, "id"),
+        (0, 5, "id"),
+        (0, 6, "id"),
+        (3, 4, "id"),
+    ]
+    # The reset seed of (task, state) does not depend on which other states are listed.
+    q = DemoProtocol([3], init_states=[5], seed=7)
+    assert q[0].seed == p[4].seed
+    assert DemoProtocol([0], [1], seed=8)[0].seed != DemoProtocol([0], [1], seed=7)[0].seed
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"tasks": [0], "init_states": [50]}, "init_states must be in 0..49"),
+        ({"tasks": [0], "init_states": [1, 1]}, "distinct"),
+        ({"tasks": [0], "init_states": [1.5]}, "must be ints"),
+        ({"tasks": [0], "init_states": [1], "seed": -1}, "seed must be an int >= 0"),
+    ],
+)
+def test_demo_protocol_rejects_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        DemoProtocol(**kwargs)
+
+
+def test_demos_command_records_successes_with_frames(demo_store, capsys):
+    from vlascope_gym.data.dataset import RolloutDataset
+
+    ds = RolloutDataset(demo_store)
+    assert len(ds) == 2 and ds.successes.all()
+    assert ds.manifest.agent["name"] == "oracle"
+    assert ds.manifest.shifts["protocol"] == "DemoProtocol"
+    assert ds.manifest.frames["jpeg_quality"] == 95
+    frames = ds.frames(0)
+    assert frames.shape == (ds.lengths[0] + 1, 64, 64, 3)
+    commands = ds[0].commands
+    assert set(np.unique(commands[:, 6])) <= {0.0, 1.0}  # OpenVLA's gripper: 1 = open
+    summary = demo_summary(demo_store)
+    assert summary.kept == {0: 2} and summary.dropped == {}
+    # Resuming records nothing new.
+    argv = ["demos", "--tasks", "0", "--init-states", "0-1", "--camera-size", "64"]
+    capsys.readouterr()
+    assert main([*argv, "--out", str(demo_store)]) == 0
+    assert "2 already stored, 0 recorded now" in capsys.readouterr().out
+
+
+def test_demos_command_rejects_per_task_beyond_the_states(tmp_path, capsys):
+    argv = ["demos", "--init-states", "0-3", "--per-task", "5", "--out", str(tmp_path / "d")]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert "--per-task 5: must be 1..4" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+# ------------------------------------------------------------------ preprocessing
+def test_random_crop_is_the_center_crop_moved():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
+    assert np.array_equal(crop_and_resize(image, 0.9, (0.5, 0.5)), center_crop(image))
+    a = random_crop(image, np.random.default_rng(3))
+    assert np.array_equal(a, random_crop(image, np.random.default_rng(3)))
+    assert not np.array_equal(a, center_crop(image))
+    # The corners: the box touches the image's edges, never beyond.
+    top_left = crop_and_resize(image, 0.9, (0.0, 0.0))
+    assert np.array_equal(top_left[0, 0], image[0, 0])
+    bottom_right = crop_and_resize(image, 0.9, (1.0, 1.0))
+    assert np.array_equal(bottom_right[-1, -1], image[-1, -1])
+    with pytest.raises(ValueError, match="two fractions in"):
+        crop_and_resize(image, 0.9, (1.5, 0.0))
+
+
+def test_normalize_pixels_is_the_processor():
+    from vlascope_gym.agents.tinyvla.processing import TinyVLAImageProcessor
+    from vlascope_gym.training.bc import normalize_pixels
+
+    crops = np.random.default_rng(1).integers(0, 256, (3, 224, 224, 3), dtype=np.uint8)
+    processor = TinyVLAImageProcessor(224)
+    expected = processor([Image.fromarray(c) for c in crops], return_tensors="pt")
+    assert torch.equal(normalize_pixels(crops, processor), expected["pixel_values"])
+
+
+def test_dataset_statistics_are_openvlas():
+    rng = np.random.default_rng(0)
+    trajs = [np.c_[rng.normal(size=(50, 6)), rng.integers(0, 2, (50, 1))] for _ in range(3)]
+    stats = dataset_statistics(trajs)
+    allsteps = np.concatenate(trajs)
+    assert np.allclose(stats["action"]["q01"], np.quantile(allsteps, 0.01, axis=0))
+    assert np.allclose(stats["action"]["q99"], np.quantile(allsteps, 0.99, axis=0))
+    assert stats["action"]["mask"] == [True] * 6 + [False]
+    assert (stats["num_transitions"], stats["num_trajectories"]) == (150, 3)
+    arrays = action_stats({"k": stats}, "k")
+    inside = np.clip(allsteps, arrays["q01"], arrays["q99"])
+    assert np.allclose(unnormalize(normalize(inside, arrays), arrays), inside, atol=1e-6)
+    assert np.array_equal(normalize(allsteps, arrays)[:, 6], allsteps[:, 6])  # gripper as is
+    with pytest.raises(ValueError, match=r"non-empty \(T, 7\)"):
+        dataset_statistics([np.zeros((4, 6))])
+    with pytest.raises(ValueError, match="non-finite"):
+        dataset_statistics([np.full((4, 7), np.nan)])
+
+
+# ------------------------------------------------------------------------ training
+def test_demo_set_pairs_each_command_with_the_frame_it_was_chosen_on(demo_store, demo_set):
+    from vlascope_gym.agents.openvla_preprocessing import openvla_libero_image
+    from vlascope_gym.data.dataset import RolloutDataset
+
+    ds = RolloutDataset(demo_store)
+    assert len(demo_set) == int(ds.lengths.sum())
+    assert np.array_equal(demo_set.images[0], openvla_libero_image(ds.frames(0)[0], False))
+    assert np.array_equal(demo_set.commands[: ds.lengths[0]], ds[0].commands)
+    assert demo_set.prompts[0][-1] == 29871
+    train, held = demo_set.split([1])
+    assert set(demo_set.init_states[held]) == {1} and set(demo_set.init_states[train]) == {0}
+
+
+def test_train_bc_learns_and_the_checkpoint_runs_through_openvla_agent(demo_set, tmp_path):
+    from vlascope_gym.agents import OpenVLAAgent
+    from vlascope_gym.training import BCConfig, train_bc
+
+    config = BCConfig(epochs=40, **SMALL)
+    result = train_bc(demo_set, tmp_path / "ckpt", config, progress=False, max_steps=60)
+    history = result.record["history"]
+    assert history[-1]["train_loss"] < 0.6 * history[0]["train_loss"]
+    assert 0.0 <= history[-1]["val_token_accuracy"] <= 1.0
+    files = sorted(p.name for p in (tmp_path / "ckpt").iterdir())
+    assert "model.safetensors" in files and "training.json" in files
+    assert not any(f.endswith((".bin", ".pt", ".pkl")) for f in files)
+    record = json.loads((tmp_path / "ckpt" / "training.json").read_text())
+    assert record["demonstrations"]["used"] == 2 and record["optimizer_steps"] == 60
+    assert record["config"]["seed"] == 0 and record["wall_time_s"] > 0
+
+    config_json = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    stats = config_json["norm_stats"]["libero_spatial_no_noops"]
+    train_trajs = [demo_set.trajectories[0]]  # init state 0; state 1 is validation
+    assert np.allclose(stats["action"]["q99"], dataset_statistics(train_trajs)["action"]["q99"])
+
+    agent = OpenVLAAgent.from_pretrained(tmp_path / "ckpt", unnorm_key="libero_spatial")
+    assert (agent.d_h, agent.z0_dim) == (32, 64)
+    agent.reset()
+    obs = {
+        "agentview_image": np.zeros((64, 64, 3), np.uint8),
+        "instruction": "pick up the black bowl between the plate and the ramekin and place it "
+        "on the plate",
+    }
+    step = agent.act(obs)
+    assert step.action.shape == (7,) and np.all(np.isfinite(step.representation))
+
+
+def test_train_bc_resumes_exactly(demo_set, tmp_path):
+    from vlascope_gym.training import BCConfig, train_bc
+
+    config = BCConfig(epochs=4, save_every=3, **SMALL)
+    whole = train_bc(demo_set, tmp_path / "whole", config, progress=False, max_steps=8)
+    train_bc(demo_set, tmp_path / "split", config, progress=False, max_steps=5)
+    resumed = train_bc(demo_set, tmp_path / "split", config, progress=False, max_steps=8)
+    assert resumed.record["optimizer_steps"] == 8
+    from safetensors.torch import load_file
+
+    a = load_file(tmp_path / "whole" / "model.safetensors")
+    b = load_file(tmp_path / "split" / "model.safetensors")
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert whole.record["history"][-1]["train_loss"] == pytest.approx(
+        resumed.record["history"][-1]["train_loss"]
+    )
+    # Another configuration does not silently continue the state.
+    other = BCConfig(epochs=4, save_every=3, **{**SMALL, "lr": 1e-3})
+    with pytest.raises(ValueError, match="another configuration"):
+        train_bc(demo_set, tmp_path / "split", other, progress=False, max_steps=9)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"hidden_size": 30, "num_heads": 4}, "must divide hidden_size"),
+        ({"patch_size": 30}, "patch_size must divide 224"),
+        ({"lr": float("nan")}, "lr must be in"),
+        ({"lr": 5.0}, "lr must be in"),
+        ({"epochs": 0}, "epochs must be an int"),
+        ({"dtype": "float16"}, "dtype must be"),
+    ],
+)
+def test_bc_config_rejects_bad_values(change, message):
+    from vlascope_gym.training import BCConfig
+
+    with pytest.raises(ValueError, match=message):
+        BCConfig(**change).validate()
+
+
+def test_bc_command_refuses_a_store_without_frames(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["bc", str(tmp_path), "--out", str(tmp_path / "c")])
+    assert exit_info.value.code == 2
+    assert "not a rollout store" in capsys.readouterr().err

@@ -1,0 +1,139 @@
+"""Train TinyVLA by behaviour cloning on a demonstration store (`vlascope demos`).
+
+Next-token cross-entropy on the 7 action tokens of every step of every successful
+demonstration (the prompt and the image tokens are context), with OpenVLA's inference
+preprocessing and its fine-tuning augmentation (a random crop of 90 % of the area; the
+center crop at validation). Action statistics (q01/q99 per dimension, the gripper left
+unnormalised) come from the training demonstrations and are stored in the checkpoint as
+`norm_stats`. The demonstrations from --val-init-states are held out: their action-token
+accuracy is logged every epoch.
+
+Seeded and deterministic on the CPU. The run is resumable: its state is written every
+--save-every steps to CHECKPOINT.resume.pt (beside the checkpoint, not inside it); the same
+command continues from it. The checkpoint directory holds safetensors weights, the config
+with `norm_stats`, the processor files and `training.json` (demonstrations, steps, seeds,
+losses, wall time, the command); `vlascope demo --agent openvla --checkpoint CHECKPOINT`
+and `vlascope collect --agent openvla --checkpoint CHECKPOINT` run it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from vlascope_gym.commands.options import bounded_int, count, parse_init_states, positive_int
+
+__all__ = ["add_arguments", "run"]
+
+
+def _positive_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("demos", type=Path, help="demonstration store (`vlascope demos --out`)")
+    parser.add_argument("--out", type=Path, required=True, help="checkpoint directory to write")
+    parser.add_argument("--epochs", type=positive_int, default=8, help="passes over the steps")
+    parser.add_argument("--batch-size", type=positive_int, default=32, help="examples per step")
+    parser.add_argument("--lr", type=_positive_float, default=1e-3, help="peak learning rate")
+    parser.add_argument("--hidden-size", type=positive_int, default=128, help="LLM width")
+    parser.add_argument("--layers", type=positive_int, default=4, help="LLM decoder layers")
+    parser.add_argument("--heads", type=positive_int, default=4, help="attention heads")
+    parser.add_argument("--vision-dim", type=positive_int, default=128, help="patch features")
+    parser.add_argument(
+        "--patch-size",
+        type=positive_int,
+        default=28,
+        help="patch side on the 224 px image (28: 64 image tokens; OpenVLA's 14: 256)",
+    )
+    parser.add_argument(
+        "--val-init-states",
+        type=parse_init_states,
+        default="35-39",
+        help="initial states held out for validation",
+    )
+    parser.add_argument("--seed", type=count, default=0, help="weights, order and crops")
+    parser.add_argument(
+        "--save-every", type=positive_int, default=200, help="steps between resumable states"
+    )
+    parser.add_argument(
+        "--dtype",
+        choices=("float32", "bfloat16"),
+        default="float32",
+        help="the saved weights' dtype (bfloat16 halves the checkpoint)",
+    )
+    parser.add_argument(
+        "--threads", type=bounded_int(1, 256, "--threads"), default=None, help="torch threads"
+    )
+    parser.add_argument(
+        "--max-steps", type=count, default=None, help="stop after this many steps (smoke tests)"
+    )
+    parser.add_argument(
+        "--limit", type=count, default=None, help="read at most this many demonstrations"
+    )
+    parser.add_argument("--restart", action="store_true", help="ignore a resumable state")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from vlascope_gym.agents.tinyvla.tokenizer import build_tokenizer
+    from vlascope_gym.commands import UsageError
+    from vlascope_gym.training import BCConfig, load_demo_set, train_bc
+
+    if not (args.demos / "dataset.json").is_file():
+        raise UsageError(
+            f"{args.demos} is not a rollout store (no dataset.json); make one with "
+            "`vlascope demos --out DIR`"
+        )
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    try:
+        config = BCConfig(
+            hidden_size=args.hidden_size,
+            num_layers=args.layers,
+            num_heads=args.heads,
+            vision_dim=args.vision_dim,
+            patch_size=args.patch_size,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            val_init_states=tuple(args.val_init_states),
+            seed=args.seed,
+            save_every=args.save_every,
+            dtype=args.dtype,
+        ).validate()
+        demos = load_demo_set(args.demos, build_tokenizer(), limit=args.limit)
+    except ValueError as err:
+        print(f"vlascope bc: {err}")
+        return 2
+    print(
+        f"{len(demos.rollout_ids)} demonstrations ({len(demos)} steps; {len(demos.dropped)} "
+        f"failed ones dropped); validation on initial states {list(config.val_init_states)}"
+    )
+    try:
+        result = train_bc(
+            demos,
+            args.out,
+            config,
+            source=str(args.demos.resolve()),
+            resume=not args.restart,
+            max_steps=args.max_steps,
+        )
+    except ValueError as err:
+        print(f"vlascope bc: {err}")
+        return 2
+    last = result.record["history"][-1] if result.record["history"] else {}
+    print(
+        f"checkpoint: {result.checkpoint.resolve()} ({result.record['optimizer_steps']} steps, "
+        f"{result.record['wall_time_s']:.0f} s; last: {last})"
+    )
+    return 0

@@ -1,0 +1,138 @@
+"""A demonstration store as behaviour-cloning arrays.
+
+Each step of a successful demonstration becomes one example: the frame the oracle acted on
+(``frames[t]``, the observation before command ``t``), through
+:func:`~vlascope_gym.agents.openvla_preprocessing.openvla_libero_image` without its crop
+(rotate 180, JPEG round trip, Lanczos to 224: what ``OpenVLAAgent`` computes at inference
+before its center crop; the trainer crops at random instead), the command (OpenVLA's 7-D
+convention), and the instruction's prompt tokens ending with token 29871, as
+``OpenVLAAgent.prepare_inputs`` builds them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["DemoSet", "load_demo_set"]
+
+
+@dataclass
+class DemoSet:
+    """Examples of a demonstration store, in rollout order.
+
+    Attributes:
+        images: ``(N, 224, 224, 3)`` uint8, uncropped.
+        commands: ``(N, 7)`` float64.
+        prompt_index: ``(N,)`` index into ``prompts``.
+        prompts: the distinct prompts' token ids (each ending with 29871).
+        tasks, init_states: ``(N,)`` int.
+        rollout_ids: the demonstrations used, and ``dropped`` the failed ones left out.
+    """
+
+    images: np.ndarray
+    commands: np.ndarray
+    prompt_index: np.ndarray
+    prompts: list[np.ndarray]
+    tasks: np.ndarray
+    init_states: np.ndarray
+    rollout_ids: list[str]
+    dropped: list[str]
+    trajectories: list[np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.commands)
+
+    def split(self, held_out_init_states: Iterable[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Example indices ``(train, held_out)``: held out are the given initial states'."""
+        held = np.isin(self.init_states, np.fromiter(held_out_init_states, dtype=np.int64))
+        return np.flatnonzero(~held), np.flatnonzero(held)
+
+
+def load_demo_set(
+    store: str | Path, tokenizer: Any, *, progress: bool = True, limit: int | None = None
+) -> DemoSet:
+    """Read a store made by ``vlascope demos`` (any store with frames and 7-D commands).
+
+    Args:
+        store: the store directory.
+        tokenizer: the checkpoint's tokenizer (``processor.tokenizer``).
+        progress: a progress bar over the demonstrations.
+        limit: read at most this many successful demonstrations (for smoke tests).
+    """
+    from tqdm.auto import tqdm
+
+    from vlascope_gym.agents.action_tokens import EMPTY_TOKEN_ID
+    from vlascope_gym.agents.openvla import openvla_prompt
+    from vlascope_gym.agents.openvla_preprocessing import openvla_libero_image
+    from vlascope_gym.data.dataset import RolloutDataset
+
+    ds = RolloutDataset(store)
+    if ds.manifest.frames is None:
+        raise ValueError(
+            f"{store} holds no frames; record demonstrations with `vlascope demos` (or "
+            "`vlascope collect --frames`)"
+        )
+    keep = [i for i, ok in enumerate(ds.successes) if ok]
+    dropped = [ds.rollout_ids[i] for i, ok in enumerate(ds.successes) if not ok]
+    if limit is not None:
+        keep = keep[:limit]
+    if not keep:
+        raise ValueError(f"{store} holds no successful demonstration to learn from")
+    n = int(sum(ds.lengths[i] for i in keep))
+    images = np.empty((n, 224, 224, 3), np.uint8)
+    commands = np.empty((n, 7), np.float64)
+    prompt_index = np.empty(n, np.int64)
+    tasks = np.empty(n, np.int64)
+    init_states = np.empty(n, np.int64)
+    prompts: dict[str, int] = {}
+    prompt_ids: list[np.ndarray] = []
+    trajectories = []
+    at = 0
+    for i in tqdm(keep, desc="demonstrations", unit="demo", disable=not progress):
+        rollout, info = ds[i], ds.info[i]
+        if rollout.commands.ndim != 2 or rollout.commands.shape[1] != 7:
+            raise ValueError(
+                f"{info.path}: commands of shape {rollout.commands.shape}; behaviour cloning "
+                "needs OpenVLA's 7-D commands"
+            )
+        frames = ds.frames(i)
+        T = rollout.T
+        if len(frames) != T + 1:
+            raise ValueError(
+                f"{info.path}: {len(frames)} frames for {T} steps; expected T + 1 (the reset "
+                "observation and one per step)"
+            )
+        if info.init_state_id is None:
+            raise ValueError(f"{info.path} has no init_state_id; the split needs it")
+        if rollout.instruction not in prompts:
+            ids = tokenizer(openvla_prompt(rollout.instruction))["input_ids"]
+            if ids[-1] != EMPTY_TOKEN_ID:
+                ids = [*ids, EMPTY_TOKEN_ID]
+            prompts[rollout.instruction] = len(prompt_ids)
+            prompt_ids.append(np.asarray(ids, np.int64))
+        for t in range(T):
+            images[at + t] = openvla_libero_image(frames[t], center_crop_image=False)
+        commands[at : at + T] = rollout.commands
+        prompt_index[at : at + T] = prompts[rollout.instruction]
+        tasks[at : at + T] = rollout.task_id
+        init_states[at : at + T] = info.init_state_id
+        trajectories.append(np.asarray(rollout.commands, np.float64))
+        at += T
+    if not np.all(np.isfinite(commands)):
+        raise ValueError(f"{store}: the commands hold non-finite values")
+    return DemoSet(
+        images=images,
+        commands=commands,
+        prompt_index=prompt_index,
+        prompts=prompt_ids,
+        tasks=tasks,
+        init_states=init_states,
+        rollout_ids=[ds.rollout_ids[i] for i in keep],
+        dropped=dropped,
+        trajectories=trajectories,
+    )

@@ -109,6 +109,10 @@ def test_demos_command_records_successes_with_frames(demo_store, capsys):
     capsys.readouterr()
     assert main([*argv, "--out", str(demo_store)]) == 0
     assert "2 already stored, 0 recorded now" in capsys.readouterr().out
+    # More initial states join the same store (the state list is not part of its identity).
+    more = ["demos", "--tasks", "0", "--init-states", "0-2", "--camera-size", "64", "--limit", "0"]
+    assert main([*more, "--out", str(demo_store)]) == 1  # incomplete: state 2 not recorded
+    assert "incomplete" in capsys.readouterr().out
 
 
 def test_demos_command_rejects_per_task_beyond_the_states(tmp_path, capsys):

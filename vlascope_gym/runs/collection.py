@@ -162,10 +162,11 @@ class CollectConfig:
         }
 
     def shift_description(self) -> dict[str, Any]:
-        """The shift part of ``dataset.json``: the protocol's parameters but its task and type
-        lists (an episode's spec does not depend on them), so that collections of other tasks
-        or types can join a store."""
-        params = {k: v for k, v in (self.protocol or {}).items() if k not in ("tasks", "types")}
+        """The shift part of ``dataset.json``: the protocol's parameters but its task, type and
+        initial-state lists (an episode's spec does not depend on them), so that collections
+        of other tasks, types or states can join a store."""
+        lists = ("tasks", "types", "init_states")
+        params = {k: v for k, v in (self.protocol or {}).items() if k not in lists}
         return {"protocol": self.protocol_name, **params}
 
 

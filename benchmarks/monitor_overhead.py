@@ -120,6 +120,19 @@ def time_calls(session, spent: list[float]) -> None:
     session.check, session.commit = timed_check, timed_commit
 
 
+def timed_steps(wrapper, timer, actions, reps, z0, spent, seed):
+    """One episode through ``wrapper``: ``(k, command, total, own)`` per step, ``own`` being
+    the step's time outside the inner step (``spent[0]`` is zeroed before each)."""
+    wrapper.reset(seed=seed, options={"init_state_id": 0})
+    for k, (action, command) in enumerate(actions):
+        step = AgentStep(action, command, reps[k], z0 if k == 0 else None)
+        spent[0] = 0.0
+        start = time.perf_counter()
+        wrapper.step(step)
+        total = time.perf_counter() - start
+        yield k, command, total, total - timer.last
+
+
 def bundle_for(args) -> scoring.Scorer:
     if args.bundle:
         return scoring.load(args.bundle)
@@ -169,7 +182,8 @@ def _main() -> int:
             break
     n = len(actions)
 
-    passthrough = PassThrough(timer)
+    passthrough, pt_spent = PassThrough(timer), [0.0]
+    time_calls(passthrough.session, pt_spent)  # its session lives as long as it does
     bare, monitored, direct, alone, inside, beyond, floor = [], [], [], [], [], [], []
     for _ in tqdm(range(args.repeats), desc="episode triples"):
         base.reset(seed=args.seed, options={"init_state_id": 0})
@@ -177,33 +191,21 @@ def _main() -> int:
             start = time.perf_counter()
             base.step(action)
             bare.append(time.perf_counter() - start)
-        passthrough.reset(seed=args.seed, options={"init_state_id": 0})
-        spent = [0.0]
-        time_calls(passthrough.session, spent)
-        for k, (action, command) in enumerate(actions):
-            step = AgentStep(action, command, reps[k], z0 if k == 0 else None)
-            spent[0] = 0.0
-            start = time.perf_counter()
-            passthrough.step(step)
-            total = time.perf_counter() - start
+        for k, _, _, own in timed_steps(passthrough, timer, actions, reps, z0, pt_spent, args.seed):
             if k:  # as for the monitor: the first step (which opens its session) is left out
-                floor.append(total - timer.last - spent[0])
-        monitor.reset(seed=args.seed, options={"init_state_id": 0})
+                floor.append(own - pt_spent[0])
         reference, spent = None, [0.0]
-        for k, (action, command) in enumerate(actions):
-            step = AgentStep(action, command, reps[k], z0 if k == 0 else None)
-            spent[0] = 0.0
-            start = time.perf_counter()
-            monitor.step(step)
-            total = time.perf_counter() - start
+        for k, command, total, own in timed_steps(
+            monitor, timer, actions, reps, z0, spent, args.seed
+        ):
             monitored.append(total)
-            direct.append(total - timer.last)
+            direct.append(own)
             if reference is None:  # the first step opened the session: time its two calls
                 reference = scorer.session(monitor.characterization.type)
                 time_calls(monitor.session, spent)
             else:
                 inside.append(spent[0])
-                beyond.append(total - timer.last - spent[0])
+                beyond.append(own - spent[0])
             h = reps[k].copy()  # a fresh array, as the policy's output would be
             start = time.perf_counter()
             reference.update(command, h)

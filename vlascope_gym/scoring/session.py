@@ -182,7 +182,7 @@ class RiskSession:
         self._skipped = False  # see skip()
         self.risk = math.nan
         self.logit = math.nan
-        self._previous: tuple | None = None  # (step, logit, action state) of the last step
+        self._previous: tuple | None = None  # (step, logit, sums, pairs) of the last step
 
     # -- validation (the only place the monitor's inputs are checked) ----------------------
 
@@ -264,7 +264,7 @@ class RiskSession:
         k_min = self.k_min
         actions = self._actions
         if k > k_min:  # push_weighted replaces the lists: these stay as they are
-            self._previous = (step, self.logit, (step, actions.sums, actions.pairs))
+            self._previous = (step, self.logit, actions.sums, actions.pairs)
         dot_s, dot_p = actions.push_weighted(c, self._w_sums, self._w_pairs)
         self._dot_sums = dot_sums = self._dot_sums + dot_s
         self._dot_pairs = dot_pairs = self._dot_pairs + dot_p
@@ -337,9 +337,9 @@ class RiskSession:
     def _previous_snapshot(self) -> SessionSnapshot | None:
         if self._previous is None:
             return None
-        step, logit, state = self._previous
+        step, logit, sums, pairs = self._previous
         rep = self._reps.previous_value if self._needs_rep else None
-        return SessionSnapshot(step, logit, features_from_sums(*state), rep)
+        return SessionSnapshot(step, logit, features_from_sums(step, sums, pairs), rep)
 
     def _model_space(self, snap: SessionSnapshot) -> tuple[np.ndarray, np.ndarray]:
         s = snap.action_features

@@ -7,7 +7,8 @@ one ``d_h`` dot product and a few 7-element ones, no ``32 x d_h`` projection. Th
 projection is only formed on demand, by :meth:`RiskSession.contributions`.
 
 :meth:`RiskSession.check` validates a step without changing anything and
-:meth:`RiskSession.commit` adds it: the session is where a step's inputs are checked.
+:meth:`RiskSession.commit` adds it (:meth:`RiskSession.skip` only counts it, for a rollout
+no one scores): the session is where a step's inputs are checked.
 """
 
 from __future__ import annotations

@@ -182,9 +182,10 @@ class ActionFeatureStream:
         self._prev = c
         self.k += 1
 
-    def push_weighted(self, c: list[float], w_sums, w_pairs) -> tuple[float, float]:
+    def push_weighted(self, c: list[float], m, w_sums, w_pairs) -> tuple[float, float]:
         """:meth:`push`, also returning ``w_sums . t`` and ``w_pairs . p`` for this command's
         sum terms ``t`` and pair terms ``p``: what a linear model of the features adds.
+        ``m`` is ``|c_0| .. |c_5|``, which the caller's range check has computed already.
 
         The session's hot path, so written out element by element (a third faster than a
         loop in CPython). The sums go into new lists, so the previous ones stay valid as
@@ -193,7 +194,7 @@ class ActionFeatureStream:
         leave the same state bit for bit.
         """
         c0, c1, c2, c3, c4, c5, g = c
-        m0, m1, m2, m3, m4, m5 = abs(c0), abs(c1), abs(c2), abs(c3), abs(c4), abs(c5)
+        m0, m1, m2, m3, m4, m5 = m
         s0, s1, s2, s3, s4, s5, s6 = self.sums
         self.sums = [s0 + g, s1 + m0, s2 + m1, s3 + m2, s4 + m3, s5 + m4, s6 + m5]
         w0, w1, w2, w3, w4, w5, w6 = w_sums  # one unpack is cheaper than seven indexings

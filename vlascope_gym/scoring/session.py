@@ -95,7 +95,7 @@ class RiskContributions:
 
 CheckedStep = tuple
 """What :meth:`RiskSession.check` returns and :meth:`RiskSession.commit` takes: opaque to
-callers. It is ``(session, step, command, representation)``, the representation held by
+callers. It is ``(session, step, command, magnitudes, representation)``, the representation held by
 reference (it must not change before the commit); a plain tuple, since a named one costs
 more than a tenth of the update it serves."""
 
@@ -179,6 +179,17 @@ class RiskSession:
         self._dot_sums = 0.0  # the action weights times the running sums, kept as we go
         self._dot_pairs = 0.0
         self._reps = params.features.aggregation.stream(self.d_h)
+        # What commit reads at every step, in one attribute (one lookup instead of eight).
+        self._constants = (
+            self.k_min,
+            self._actions,
+            self._w_sums,
+            self._w_pairs,
+            self._offset,
+            self._needs_rep,
+            self._reps,
+            self._u,
+        )
         self.step = 0
         self._skipped = False  # see skip()
         self.risk = math.nan
@@ -201,16 +212,13 @@ class RiskSession:
             c = ActionFeatureStream.check_command(command)
         # Range and finiteness at once (abs(nan) <= x and abs(inf) <= x are False), written
         # out: a loop over the seven costs twice as much.
+        # The magnitudes go on to commit, which adds them to the running sums.
         c0, c1, c2, c3, c4, c5, g = c
+        m = m0, m1, m2, m3, m4, m5 = abs(c0), abs(c1), abs(c2), abs(c3), abs(c4), abs(c5)
         l0, l1, l2, l3, l4, l5, lg = self._command_limits
-        if not (
-            abs(c0) <= l0
-            and abs(c1) <= l1
-            and abs(c2) <= l2
-            and abs(c3) <= l3
-            and abs(c4) <= l4
-            and abs(c5) <= l5
-            and abs(g) <= lg
+        if (
+            not (m0 <= l0 and m1 <= l1 and m2 <= l2 and m3 <= l3 and m4 <= l4 and m5 <= l5)
+            or not abs(g) <= lg
         ):
             self._refuse_command(c)
         h = representation
@@ -220,7 +228,7 @@ class RiskSession:
                     f"representation is required from step k_min = {self.k_min}: pass the "
                     f"({self.d_h},) hidden state of step {self.step + 1}"
                 )
-            return (self, self.step, c, None)
+            return (self, self.step, c, m, None)
         if not (type(h) is np.ndarray and h.shape == self._h_shape and h.dtype.kind == "f"):
             h = self._as_representation(h)
         # h . h (and u . aggregate in commit) through BLAS directly, the routines np.dot
@@ -236,7 +244,7 @@ class RiskSession:
         if not hh <= self._h_square_limit:  # False for NaN and inf too
             # The exact check names the bad element; a large but valid h passes it.
             self.ranges.check_representation(h)
-        return (self, self.step, c, h)
+        return (self, self.step, c, m, h)
 
     def _refuse_command(self, c: list[float]) -> None:
         if not all(map(math.isfinite, c)):
@@ -258,25 +266,23 @@ class RiskSession:
         It cannot fail on the inputs: only a step checked by another session, or at
         another step of this one, is refused (a ValueError).
         """
-        session, step, c, h = checked
+        session, step, c, m, h = checked
         if session is not self or step != self.step or self._skipped:
             self._refuse_checked(session, step, "score it")
         k = step + 1
-        k_min = self.k_min
-        actions = self._actions
+        k_min, actions, w_sums, w_pairs, offset, needs_rep, reps, u = self._constants
         if k > k_min:  # push_weighted replaces the lists: these stay as they are
             self._previous = (step, self.logit, actions.sums, actions.pairs)
-        dot_s, dot_p = actions.push_weighted(c, self._w_sums, self._w_pairs)
+        dot_s, dot_p = actions.push_weighted(c, m, w_sums, w_pairs)
         self._dot_sums = dot_sums = self._dot_sums + dot_s
         self._dot_pairs = dot_pairs = self._dot_pairs + dot_p
         self.step = k
         if k < k_min:
             return math.nan
-        logit = self._offset + dot_sums / k + dot_pairs / (k - 1)
-        if self._needs_rep:
-            reps = self._reps
+        logit = offset + dot_sums / k + dot_pairs / (k - 1)
+        if needs_rep:
             reps.update(h)
-            logit += ddot(self._u, reps.total) * reps.scale  # both float64, contiguous
+            logit += ddot(u, reps.total) * reps.scale  # both float64, contiguous
         self.logit = logit
         # sigmoid(logit), written in: a call is a hundredth of the update
         if logit >= 0.0:

@@ -74,9 +74,10 @@ class RiskMonitorWrapper(gym.Wrapper):
     is used and stripped to its env action, as inside ``gymnasium.vector`` envs (the agents
     run in the main process); a plain action needs ``agent=``, whose ``last_step`` is read.
     The scorer's session validates it before the inner env moves (a refused step raises a
-    ValueError and loses nothing) and adds it after, in O(1). The action, observation and
-    reward are never changed; only ``on_alarm="truncate"`` ends the episode
-    (``truncated=True``), saving the simulation time of a predicted failure.
+    ValueError and loses nothing) and adds it after, in O(1) (``session.skip`` only counts it
+    if the gate did not admit the rollout). The action, observation and reward are never
+    changed; only ``on_alarm="truncate"`` ends the episode (``truncated=True``), saving the
+    simulation time of a predicted failure.
 
     Example:
         >>> import gymnasium as gym, numpy as np, tempfile
@@ -173,10 +174,8 @@ class RiskMonitorWrapper(gym.Wrapper):
         self.characterize_at_reset = characterize_at_reset
         self.characterization = None
         self.session = self._session = None  # _session validates even when the gate is closed
-        self._scored = False  # whether this episode's risk is computed (the gate, see step)
-        self._k = 0
-        self._alarmed = False
-        self._armed = False  # whether the alarm can still fire in this episode
+        # _scored: this episode's risk is computed (the gate); _armed: the alarm can still fire
+        self._k, self._scored, self._alarmed, self._armed = 0, False, False, False
         # Why step() must wait for a reset ("" when it need not).
         self._needs_reset = f"{_WHO}: call reset() before step()"
         self._seen_step: AgentStep | None = None
@@ -206,9 +205,7 @@ class RiskMonitorWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         self.characterization = None
         self.session = self._session = None
-        self._scored = False
-        self._k = 0
-        self._alarmed = False
+        self._k, self._scored, self._alarmed = 0, False, False
         self._armed = self.alarm_threshold is not None
         self._ood_info = {}
         self._needs_reset = ""
@@ -255,9 +252,7 @@ class RiskMonitorWrapper(gym.Wrapper):
         if self._needs_reset:
             raise ResetNeeded(self._needs_reset)
         k = self._k + 1
-        step = action
-        # read_step's first case written in (an AgentStep, new since the last step): its call
-        # costs 4 us a step when the rendered frame has just left the caches cold.
+        step = action  # read_step's first case written in: its call costs 4 us, cache-cold
         if type(step) is not AgentStep or step is self._seen_step:
             step = read_step(self.agent, action, previous=self._seen_step, k=k, who=_WHO)
         session = self._session
@@ -275,39 +270,24 @@ class RiskMonitorWrapper(gym.Wrapper):
         except ValueError as err:
             raise ValueError(f"{_WHO}, step {k}: {err}") from None
         obs, reward, terminated, truncated, info = self.env.step(step.action)
-        # From here on the caches hold the inner step's data: every name looked up costs, so
-        # the common case (no alarm armed) reads as few as it can.
-        self._seen_step = step
-        self._k = k
+        # The caches now hold the inner step's data: every name read costs, so read few.
+        self._seen_step, self._k = step, k
         if self._scored:
             risk = session.commit(checked)
-            # An alarm predicts the outcome, so the step that ends the episode (outcome
-            # known) raises none; the conformal calibration scores prefixes up to T - 1 too.
-            if (
-                self._armed
-                and risk > self.alarm_threshold  # False for NaN
-                and not (terminated or truncated)
-                and self.alarm_steps[0] <= k <= self.alarm_steps[1]
-            ):
+            # None at the step that ends the episode: its outcome is known (calibration: T - 1)
+            armed = self._armed and self.alarm_steps[0] <= k <= self.alarm_steps[1]
+            if armed and risk > self.alarm_threshold and not (terminated or truncated):  # NaN: no
                 self._alarmed, self._armed = True, False
                 if self.on_alarm == "truncate":
                     truncated = True
-                    self._needs_reset = (
-                        f"{_WHO}: the alarm ended this episode at step {k} "
-                        "(on_alarm='truncate'); call reset()"
-                    )
+                    self._needs_reset = f"{_WHO}: the alarm ended this episode at step {k} "
+                    self._needs_reset += "(on_alarm='truncate'); call reset()"
         else:  # not admitted by the gate: no risk at all, the step only counted
-            skip = getattr(session, "skip", None)  # optional in SessionLike
-            if skip is None:
-                session.commit(checked)
-            else:
-                skip(checked)
+            getattr(session, "skip", session.commit)(checked)  # skip: optional in SessionLike
             risk = math.nan
         info = info if type(info) is dict else dict(info)  # a fresh dict per step: add to it
         info.update(self._ood_info)
-        info["risk_step"] = k
-        info["failure_risk"] = risk
-        info["alarm"] = self._alarmed
+        info["risk_step"], info["failure_risk"], info["alarm"] = k, risk, self._alarmed
         return obs, reward, terminated, truncated, info
 
     @property

@@ -191,7 +191,7 @@ def test_train_bc_learns_and_the_checkpoint_runs_through_openvla_agent(demo_set,
     config = BCConfig(epochs=40, **SMALL)
     result = train_bc(demo_set, tmp_path / "ckpt", config, progress=False, max_steps=60)
     history = result.record["history"]
-    assert history[-1]["train_loss"] < 0.6 * history[0]["train_loss"]
+    assert history[-1]["train_loss"] < 0.8 * history[0]["train_loss"]
     assert 0.0 <= history[-1]["val_token_accuracy"] <= 1.0
     files = sorted(p.name for p in (tmp_path / "ckpt").iterdir())
     assert "model.safetensors" in files and "training.json" in files

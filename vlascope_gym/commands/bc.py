@@ -38,36 +38,38 @@ def _positive_float(text: str) -> float:
     return value
 
 
+# (flag, BCConfig field, type, help): the training options, defaults read from BCConfig.
+_CONFIG_FLAGS = (
+    ("--epochs", "epochs", positive_int, "passes over the training steps"),
+    ("--batch-size", "batch_size", positive_int, "examples per step"),
+    ("--lr", "lr", _positive_float, "peak learning rate (AdamW, cosine decay)"),
+    ("--hidden-size", "hidden_size", positive_int, "LLM width"),
+    ("--layers", "num_layers", positive_int, "LLM decoder layers"),
+    ("--heads", "num_heads", positive_int, "attention heads"),
+    ("--vision-dim", "vision_dim", positive_int, "patch features"),
+    ("--patch-size", "patch_size", positive_int, "patch side on the 224 px image (28: 64 tokens)"),
+    ("--seed", "seed", count, "weights, order and crops"),
+    ("--save-every", "save_every", positive_int, "steps between resumable states"),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from vlascope_gym.training.config import BCConfig
+
     parser.add_argument("demos", type=Path, help="demonstration store (`vlascope demos --out`)")
     parser.add_argument("--out", type=Path, required=True, help="checkpoint directory to write")
-    parser.add_argument("--epochs", type=positive_int, default=8, help="passes over the steps")
-    parser.add_argument("--batch-size", type=positive_int, default=32, help="examples per step")
-    parser.add_argument("--lr", type=_positive_float, default=1e-3, help="peak learning rate")
-    parser.add_argument("--hidden-size", type=positive_int, default=128, help="LLM width")
-    parser.add_argument("--layers", type=positive_int, default=4, help="LLM decoder layers")
-    parser.add_argument("--heads", type=positive_int, default=4, help="attention heads")
-    parser.add_argument("--vision-dim", type=positive_int, default=128, help="patch features")
-    parser.add_argument(
-        "--patch-size",
-        type=positive_int,
-        default=28,
-        help="patch side on the 224 px image (28: 64 image tokens; OpenVLA's 14: 256)",
-    )
+    for flag, name, kind, text in _CONFIG_FLAGS:
+        parser.add_argument(flag, dest=name, type=kind, default=getattr(BCConfig, name), help=text)
     parser.add_argument(
         "--val-init-states",
         type=parse_init_states,
-        default="35-39",
+        default=",".join(map(str, BCConfig.val_init_states)),
         help="initial states held out for validation",
-    )
-    parser.add_argument("--seed", type=count, default=0, help="weights, order and crops")
-    parser.add_argument(
-        "--save-every", type=positive_int, default=200, help="steps between resumable states"
     )
     parser.add_argument(
         "--dtype",
         choices=("float32", "bfloat16"),
-        default="float32",
+        default=BCConfig.dtype,
         help="the saved weights' dtype (bfloat16 halves the checkpoint)",
     )
     parser.add_argument(
@@ -97,19 +99,9 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
+        options = {name: getattr(args, name) for _, name, _, _ in _CONFIG_FLAGS}
         config = BCConfig(
-            hidden_size=args.hidden_size,
-            num_layers=args.layers,
-            num_heads=args.heads,
-            vision_dim=args.vision_dim,
-            patch_size=args.patch_size,
-            epochs=args.epochs,
-            batch_size=args.batch_size,
-            lr=args.lr,
-            val_init_states=tuple(args.val_init_states),
-            seed=args.seed,
-            save_every=args.save_every,
-            dtype=args.dtype,
+            **options, val_init_states=tuple(args.val_init_states), dtype=args.dtype
         ).validate()
         demos = load_demo_set(args.demos, build_tokenizer(), limit=args.limit)
     except ValueError as err:

@@ -27,6 +27,7 @@ import argparse
 from pathlib import Path
 
 from vlascope_gym.commands.options import (
+    add_scene_arguments,
     bounded_int,
     count,
     gpu_share,
@@ -34,6 +35,7 @@ from vlascope_gym.commands.options import (
     parse_tasks,
     parse_types,
     positive_int,
+    scene_kwargs,
 )
 
 __all__ = ["add_arguments", "run"]
@@ -96,16 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--shard", type=parse_shard, default="1/1", help="I/N: take the I-th of N shares"
     )
-    parser.add_argument("--camera-size", type=positive_int, default=256, help="render side (px)")
-    parser.add_argument(
-        "--visual-quality",
-        choices=("fast", "full"),
-        default="fast",
-        help="fast: low-poly visual meshes (same physics); full: robosuite's meshes",
-    )
-    parser.add_argument(
-        "--max-steps", type=positive_int, default=220, help="action budget (LIBERO's is 220)"
-    )
+    add_scene_arguments(parser)
     parser.add_argument("--seed", type=count, default=0, help="protocol (and scripted agent) seed")
     parser.add_argument(
         "--limit", type=count, default=None, help="record at most this many, then stop"
@@ -167,9 +160,7 @@ def run(args: argparse.Namespace) -> int:
             checkpoint=args.checkpoint,
             unnorm_key=args.unnorm_key,
             trust_remote_code=args.trust_remote_code,
-            camera_size=args.camera_size,
-            max_steps=args.max_steps,
-            visual_quality=args.visual_quality,
+            **scene_kwargs(args),
             workers=args.workers,
             shard=args.shard,
             limit=args.limit,

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from vlascope_gym.commands.options import count, parse_init_states, parse_tasks, positive_int
+from vlascope_gym.commands import options
 
 __all__ = ["add_arguments", "run"]
 
@@ -25,32 +25,26 @@ DEFAULT_OUT = Path("vlascope_out") / "demos"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--tasks", type=parse_tasks, default="0-9", help="task ids, e.g. 0-9 or 0,3,5"
+        "--tasks", type=options.parse_tasks, default="0-9", help="task ids, e.g. 0-9 or 0,3,5"
     )
     parser.add_argument(
         "--init-states",
-        type=parse_init_states,
+        type=options.parse_init_states,
         default="0-39",
         help="initial states to demonstrate from (0-49); the rest stay unseen",
     )
     parser.add_argument(
         "--per-task",
-        type=count,
+        type=options.count,
         default=None,
         help="demonstrations per task: the first N of --init-states (default: all of them)",
     )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="store directory")
-    parser.add_argument("--workers", type=positive_int, default=1, help="processes")
-    parser.add_argument("--camera-size", type=positive_int, default=256, help="render side (px)")
+    parser.add_argument("--workers", type=options.positive_int, default=1, help="processes")
+    options.add_scene_arguments(parser)
+    parser.add_argument("--seed", type=options.count, default=0, help="the episodes' reset seeds")
     parser.add_argument(
-        "--visual-quality", choices=("fast", "full"), default="fast", help="visual meshes"
-    )
-    parser.add_argument(
-        "--max-steps", type=positive_int, default=220, help="action budget (LIBERO's is 220)"
-    )
-    parser.add_argument("--seed", type=count, default=0, help="the episodes' reset seeds")
-    parser.add_argument(
-        "--limit", type=count, default=None, help="record at most this many, then stop"
+        "--limit", type=options.count, default=None, help="record at most this many, then stop"
     )
 
 
@@ -76,13 +70,7 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         result = record_demos(
-            protocol,
-            args.out,
-            camera_size=args.camera_size,
-            max_steps=args.max_steps,
-            visual_quality=args.visual_quality,
-            workers=args.workers,
-            limit=args.limit,
+            protocol, args.out, workers=args.workers, limit=args.limit, **options.scene_kwargs(args)
         )
     except (StoreMismatchError, ValueError) as err:
         print(f"vlascope demos: {err}")

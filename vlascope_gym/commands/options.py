@@ -134,3 +134,27 @@ def gpu_share(text: str) -> float:
             f"expected a number of GPUs in 0-16 (e.g. 1, or 0.5 to share one); got {text!r}"
         )
     return value
+
+
+def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--camera-size``, ``--visual-quality`` and ``--max-steps``: the built-in scene's
+    settings, as every command that runs episodes takes them (see :func:`scene_kwargs`)."""
+    parser.add_argument("--camera-size", type=positive_int, default=256, help="render side (px)")
+    parser.add_argument(
+        "--visual-quality",
+        choices=("fast", "full"),
+        default="fast",
+        help="fast: low-poly visual meshes (same physics); full: robosuite's meshes",
+    )
+    parser.add_argument(
+        "--max-steps", type=positive_int, default=220, help="action budget (LIBERO's is 220)"
+    )
+
+
+def scene_kwargs(args: argparse.Namespace) -> dict:
+    """The keyword arguments of :func:`add_scene_arguments`' options."""
+    return {
+        "camera_size": args.camera_size,
+        "max_steps": args.max_steps,
+        "visual_quality": args.visual_quality,
+    }

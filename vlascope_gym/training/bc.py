@@ -5,8 +5,13 @@ One example is ``[BOS, image patches, prompt, 29871, a_1 .. a_6]`` with the targ
 as OpenVLA's fine-tuning masks every label but the action tokens). Prompts of different
 lengths are right-padded; with causal attention a pad never reaches an earlier position, so
 no attention mask is needed. The logits are computed at the seven target positions only,
-over the whole vocabulary (OpenVLA's loss), through the model's own ``embed_multimodal``,
-decoder and ``lm_head``: the same modules ``generate`` runs at inference.
+through the model's own ``embed_multimodal``, decoder and ``lm_head``: the same modules
+``generate`` runs at inference. The loss is the cross-entropy over the whole vocabulary
+(OpenVLA's), computed in closed form: the output embedding's text rows are held at zero (the
+input embeddings are separate and trained), so every text token's logit is 0 and only the 256
+action rows need a product (:func:`action_token_loss`); a full-vocabulary ``lm_head`` would
+be about 40 % of a training step at width 128. Greedy decoding then emits an action token
+whenever one has a positive logit, which training drives the target's to.
 
 Images: the uncropped 224 px image of :mod:`~vlascope_gym.training.demo_set`, a random
 square crop of 90 % of its area resized back to 224 (OpenVLA's fine-tuning augmentation,
@@ -32,7 +37,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F  # noqa: N812 - torch's convention
 
 from vlascope_gym.agents.action_tokens import (
     N_ACTION_BINS,
@@ -42,80 +46,16 @@ from vlascope_gym.agents.action_tokens import (
     normalize,
 )
 from vlascope_gym.agents.openvla_preprocessing import center_crop, random_crop
+from vlascope_gym.training.config import BCConfig
 from vlascope_gym.training.demo_set import DemoSet
 
-__all__ = ["BCConfig", "BCResult", "normalize_pixels", "train_bc"]
+__all__ = ["BCResult", "action_token_loss", "normalize_pixels", "train_bc"]
 
 UNNORM_KEY = "libero_spatial_no_noops"
 """The key of the checkpoint's statistics (OpenVLA's LIBERO-Spatial checkpoints' key)."""
 
 N_ACTION_DIM = 7
 VAL_EXAMPLES = 1024  # a fixed, seeded subsample of the held-out steps, scored every epoch
-
-
-@dataclass(frozen=True)
-class BCConfig:
-    """The model's sizes and the optimisation (all stored in ``training.json``).
-
-    Attributes:
-        hidden_size, num_layers, num_heads: the Llama decoder.
-        vision_dim: the patch featurizer's width.
-        patch_size: patch side on the 224 px image (28: 64 image tokens).
-        fused: two featurizers as OpenVLA's DINOv2 + SigLIP, or one.
-        epochs, batch_size: passes over the training steps, examples per step.
-        lr, weight_decay, warmup_steps, grad_clip: AdamW with linear warm-up and a cosine
-            decay to ``lr / 10``; gradient norm clipping.
-        val_init_states: initial states held out for validation (their action-token
-            accuracy is logged every epoch).
-        seed: weights, order and crops.
-        save_every: steps between resumable states.
-        dtype: the shipped weights' dtype (``"float32"`` or ``"bfloat16"``; loading on the
-            CPU computes in float32 either way).
-    """
-
-    hidden_size: int = 128
-    num_layers: int = 4
-    num_heads: int = 4
-    vision_dim: int = 128
-    patch_size: int = 28
-    fused: bool = False
-    epochs: int = 8
-    batch_size: int = 32
-    lr: float = 1e-3
-    weight_decay: float = 0.01
-    warmup_steps: int = 200
-    grad_clip: float = 1.0
-    val_init_states: tuple[int, ...] = (35, 36, 37, 38, 39)
-    seed: int = 0
-    save_every: int = 200
-    dtype: str = "float32"
-
-    def validate(self) -> BCConfig:
-        ints = ("hidden_size", "num_layers", "num_heads", "vision_dim", "patch_size")
-        ints += ("epochs", "batch_size", "save_every")
-        for name in ints:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100_000:
-                raise ValueError(f"{name} must be an int in 1..100000, got {v!r}")
-        if self.hidden_size % self.num_heads:
-            raise ValueError(f"num_heads ({self.num_heads}) must divide hidden_size")
-        if 224 % self.patch_size:
-            raise ValueError(
-                f"patch_size must divide 224 (e.g. 14, 16, 28, 32), got {self.patch_size}"
-            )
-        for name, hi in (("lr", 1.0), ("weight_decay", 10.0), ("grad_clip", 1e3)):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or not math.isfinite(v) or not 0 < v <= hi:
-                raise ValueError(f"{name} must be in (0, {hi}], got {v!r}")
-        if isinstance(self.warmup_steps, bool) or not isinstance(self.warmup_steps, int):
-            raise ValueError(f"warmup_steps must be an int >= 0, got {self.warmup_steps!r}")
-        if self.warmup_steps < 0 or isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ValueError("warmup_steps and seed must be ints >= 0")
-        if self.seed < 0:
-            raise ValueError(f"seed must be an int >= 0, got {self.seed}")
-        if self.dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"dtype must be 'float32' or 'bfloat16', got {self.dtype!r}")
-        return self
 
 
 @dataclass
@@ -158,9 +98,12 @@ def normalize_pixels(crops: np.ndarray, image_processor: Any) -> torch.Tensor:
 class _Batches:
     """Model inputs for example indices: crops, pixel values, padded ids, targets."""
 
-    def __init__(self, demos: DemoSet, targets: np.ndarray, processor: Any, pad_id: int):
+    def __init__(
+        self, demos: DemoSet, token_ids: np.ndarray, first_id: int, processor: Any, pad_id: int
+    ):
         self.demos = demos
-        self.targets = targets  # (N, 7) action token ids
+        self.token_ids = token_ids  # (N, 7) action token ids
+        self.targets = token_ids - first_id  # (N, 7) their rows among the 256 action rows
         self.processor = processor
         self.pad_id = pad_id
 
@@ -177,7 +120,7 @@ class _Batches:
         first = np.empty(len(idx), np.int64)  # text position predicting the first action
         for row, (i, p) in enumerate(zip(idx, prompts, strict=True)):
             ids[row, : len(p)] = p
-            ids[row, len(p) : len(p) + N_ACTION_DIM - 1] = self.targets[i, :-1]
+            ids[row, len(p) : len(p) + N_ACTION_DIM - 1] = self.token_ids[i, :-1]
             first[row] = len(p) - 1
         return {
             "input_ids": torch.from_numpy(ids),
@@ -187,28 +130,54 @@ class _Batches:
         }
 
 
-def _action_logits(model: Any, batch: dict[str, Any]) -> torch.Tensor:
-    """``(B, 7, vocab)`` logits at the seven action-predicting positions."""
+def _action_logits(model: Any, batch: dict[str, Any], first_id: int) -> torch.Tensor:
+    """``(B, 7, 256)`` logits of the action tokens at the seven action-predicting positions:
+    the ``lm_head`` rows ``first_id .. first_id + 255`` (the others are zero; see
+    :func:`action_token_loss`)."""
     embeds, _, _ = model.embed_multimodal(batch["input_ids"], batch["pixel_values"])
     hidden = model.language_model.model(inputs_embeds=embeds).last_hidden_state
     n_patches = model.config.num_patches
     positions = batch["first"][:, None] + n_patches + torch.arange(N_ACTION_DIM)[None, :]
     picked = hidden[torch.arange(len(positions))[:, None], positions]
-    return model.language_model.lm_head(picked)
+    rows = model.language_model.lm_head.weight[first_id : first_id + N_ACTION_BINS]
+    return picked @ rows.T
+
+
+def action_token_loss(
+    action_logits: torch.Tensor, targets: torch.Tensor, n_zero_rows: int, reduction: str = "mean"
+) -> torch.Tensor:
+    """Cross-entropy over the whole vocabulary when every non-action ``lm_head`` row is
+    zero: those ``n_zero_rows`` tokens all have logit 0, so the normaliser is
+    ``log(sum(exp(action logits)) + n_zero_rows)`` exactly, and only the 256 action rows
+    need computing (``targets`` are bin indices 0..255)."""
+    lse = torch.logaddexp(
+        torch.logsumexp(action_logits, dim=-1),
+        torch.tensor(math.log(n_zero_rows), dtype=action_logits.dtype),
+    )
+    picked = action_logits.gather(-1, targets[..., None])[..., 0]
+    loss = lse - picked
+    return loss.mean() if reduction == "mean" else loss.sum()
+
+
+def _greedy_correct(action_logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """Whether greedy decoding over the whole vocabulary picks the target: the best action
+    token must be the target and beat the zero rows' logit 0."""
+    best = action_logits.max(-1)
+    return (best.indices == targets) & (best.values > 0)
 
 
 @torch.no_grad()
-def _validate(model: Any, batches: _Batches, idx: np.ndarray, batch_size: int) -> dict:
+def _validate(
+    model: Any, batches: _Batches, idx: np.ndarray, batch_size: int, first_id: int, n_zero: int
+) -> dict:
     model.eval()
     correct = np.zeros(N_ACTION_DIM)
     loss_sum = 0.0
     for start in range(0, len(idx), batch_size):
         batch = batches(idx[start : start + batch_size], None)
-        logits = _action_logits(model, batch)
-        loss_sum += float(
-            F.cross_entropy(logits.flatten(0, 1), batch["targets"].flatten(), reduction="sum")
-        )
-        correct += (logits.argmax(-1) == batch["targets"]).sum(0).numpy()
+        logits = _action_logits(model, batch, first_id)
+        loss_sum += float(action_token_loss(logits, batch["targets"], n_zero, reduction="sum"))
+        correct += _greedy_correct(logits, batch["targets"]).sum(0).numpy()
     model.train()
     n = max(1, len(idx))
     return {
@@ -262,26 +231,24 @@ def train_bc(
         ]
     )
     norm_stats = {UNNORM_KEY: stats}
-    tiny = TinyVLA(
-        config.seed,
-        hidden_size=config.hidden_size,
-        num_layers=config.num_layers,
-        num_heads=config.num_heads,
-        vision_dim=config.vision_dim,
-        norm_stats=norm_stats,
-        patch_size=config.patch_size,
-        fused=config.fused,
-        tie_word_embeddings=True,
-        initializer_range=0.02,
-        spread_action_rows=False,
-    )
+    tiny = TinyVLA(config.seed, norm_stats=norm_stats, **config.model_kwargs())
     model = tiny.model.train()
-    tokenizer = ActionTokenizer(
-        model.config.text_config.vocab_size - model.config.pad_to_multiple_of, N_ACTION_BINS
-    )
+    vocab = int(model.config.text_config.vocab_size)
+    first_id = int(model.config.text_config.vocab_size - model.config.pad_to_multiple_of)
+    first_id -= N_ACTION_BINS
+    n_zero = vocab - N_ACTION_BINS
+    with torch.no_grad():
+        # Text rows of the output embedding at zero (and kept there: they get no gradient,
+        # and AdamW's update and decay of a zero row with zero moments is zero), so a text
+        # token's logit is 0 and the full-vocabulary loss has a closed form.
+        head = model.language_model.lm_head.weight
+        action_rows = head[first_id : first_id + N_ACTION_BINS].clone()
+        head.zero_()
+        head[first_id : first_id + N_ACTION_BINS] = action_rows
+    tokenizer = ActionTokenizer(first_id + N_ACTION_BINS, N_ACTION_BINS)
     stats_arrays = action_stats(norm_stats, UNNORM_KEY)
-    targets = tokenizer.encode(normalize(demos.commands, stats_arrays)).astype(np.int64)
-    batches = _Batches(demos, targets, tiny.processor, int(model.config.pad_token_id))
+    token_ids = tokenizer.encode(normalize(demos.commands, stats_arrays)).astype(np.int64)
+    batches = _Batches(demos, token_ids, first_id, tiny.processor, int(model.config.pad_token_id))
     val_rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(999,)))
     val_idx = np.sort(val_rng.permutation(val_idx)[:VAL_EXAMPLES])
 
@@ -350,8 +317,8 @@ def train_bc(
             batch = batches(idx, rng)
             for group in optimizer.param_groups:
                 group["lr"] = _lr_at(step, total, config)
-            logits = _action_logits(model, batch)
-            loss = F.cross_entropy(logits.flatten(0, 1), batch["targets"].flatten())
+            logits = _action_logits(model, batch, first_id)
+            loss = action_token_loss(logits, batch["targets"], n_zero)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
@@ -375,7 +342,9 @@ def train_bc(
                 if not end_of_epoch:
                     record["partial"] = True  # stopped by max_steps inside the epoch
                 if len(val_idx):
-                    record.update(_validate(model, batches, val_idx, config.batch_size))
+                    record.update(
+                        _validate(model, batches, val_idx, config.batch_size, first_id, n_zero)
+                    )
                 history.append(record)
                 bar.write(json.dumps(record))
             if step % config.save_every == 0 or end_of_epoch or step == stop:

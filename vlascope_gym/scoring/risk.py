@@ -46,26 +46,24 @@ HEAD_DIM = N_TYPES + N_ACTION_FEATURES
 
 
 def check_feature_groups(features) -> tuple[str, ...]:
-    """Validate the ``features`` parameter: a non-empty subset of :data:`RISK_FEATURE_GROUPS`."""
-    features = tuple(features)
-    bad = [f for f in features if f not in RISK_FEATURE_GROUPS]
-    if not features or bad or len(set(features)) != len(features):
-        raise ValueError(
-            f"features must be a non-empty subset of {RISK_FEATURE_GROUPS}, got {features!r}"
-        )
+    """Validate the ``features`` parameter: a non-empty subset of :data:`RISK_FEATURE_GROUPS`
+    (returned in that order)."""
+    features = _distinct_subset("features", features, RISK_FEATURE_GROUPS)
     return tuple(f for f in RISK_FEATURE_GROUPS if f in features)
 
 
 def check_action_groups(groups) -> tuple[str, ...]:
-    """Validate ``action_groups``: a non-empty subset of :data:`ACTION_FEATURE_GROUPS`."""
-    groups = tuple(groups)
-    bad = [g for g in groups if g not in ACTION_FEATURE_GROUPS]
-    if not groups or bad or len(set(groups)) != len(groups):
-        raise ValueError(
-            f"action_groups must be a non-empty subset of {tuple(ACTION_FEATURE_GROUPS)}, "
-            f"got {groups!r}"
-        )
-    return groups
+    """Validate ``action_groups``: a non-empty subset of :data:`ACTION_FEATURE_GROUPS`
+    (returned in the order given)."""
+    return _distinct_subset("action_groups", groups, tuple(ACTION_FEATURE_GROUPS))
+
+
+def _distinct_subset(name: str, values, allowed: tuple[str, ...]) -> tuple[str, ...]:
+    values = tuple(values)
+    bad = [v for v in values if v not in allowed]
+    if not values or bad or len(set(values)) != len(values):
+        raise ValueError(f"{name} must be a non-empty subset of {allowed}, got {values!r}")
+    return values
 
 
 @dataclass(frozen=True)

@@ -163,7 +163,10 @@ class _PrefillCapture:
         self.want_initial = want_initial
         self.initial: torch.Tensor | None = None
         self.representation: torch.Tensor | None = None
-        self._targets = (model.language_model, _final_norm(model))
+        # The decoder, not the causal LM around it: it receives the same ``inputs_embeds``
+        # (OpenVLA's LlamaForCausalLM passes them on by keyword), also when a model's forward
+        # calls the decoder and its head itself (TinyVLA, for last-position logits).
+        self._targets = (model.language_model.get_decoder(), _final_norm(model))
         self._handles: list[Any] = []
 
     def _on_llm_inputs(self, module: Any, args: Any, kwargs: dict[str, Any]) -> None:
@@ -454,8 +457,9 @@ class OpenVLAAgent:
             )
         if capture.representation is None or (capture_initial and capture.initial is None):
             raise RuntimeError(
-                "the capture hooks did not fire: the model's forward does not call "
-                "language_model(inputs_embeds=...) and its final norm as OpenVLA's does"
+                "the capture hooks did not fire: the model's forward does not call its "
+                "language model's decoder with inputs_embeds=... and its final norm as "
+                "OpenVLA's does"
             )
         initial = capture.initial.cpu().numpy() if capture.initial is not None else None
         return Generation(token_ids, capture.representation.cpu().numpy(), initial)

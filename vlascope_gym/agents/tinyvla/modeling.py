@@ -170,9 +170,16 @@ class TinyVLAForActionPrediction(PreTrainedModel):
         output_attentions: bool | None = None,
         output_hidden_states: bool | None = None,
         return_dict: bool | None = None,
+        logits_to_keep: int = 0,
     ) -> CausalLMOutputWithPast:
         """Prismatic's three cases: cached decoding step, text only, image + text (the
-        outputs are always a ``CausalLMOutputWithPast``, whatever ``return_dict``)."""
+        outputs are always a ``CausalLMOutputWithPast``, whatever ``return_dict``).
+
+        ``logits_to_keep=k > 0`` (without ``labels``) computes the logits of the last ``k``
+        positions only, as newer transformers' ``LlamaForCausalLM`` does for generation:
+        greedy decoding reads the last position alone, and at width 128 the other positions'
+        32,064-way logits were most of a prefill's time. Everything else is unchanged (the
+        final-norm output the agent's capture hooks read included)."""
         if input_ids is None:
             raise ValueError("input_ids is required (the tokenized prompt, starting with BOS)")
         llm_inputs: dict[str, Any] = {
@@ -192,10 +199,28 @@ class TinyVLAForActionPrediction(PreTrainedModel):
             llm_inputs.update(
                 input_ids=None, inputs_embeds=embeds, attention_mask=mask, labels=labels
             )
+        use_cache = bool(use_cache) and not self.training
+        if logits_to_keep > 0 and llm_inputs["labels"] is None:
+            del llm_inputs["labels"]
+            out = self.language_model.model(
+                **llm_inputs,
+                position_ids=None,
+                use_cache=use_cache,
+                output_attentions=output_attentions,
+                output_hidden_states=output_hidden_states,
+                return_dict=True,
+            )
+            hidden = out.last_hidden_state[:, -logits_to_keep:]
+            return CausalLMOutputWithPast(
+                logits=self.language_model.lm_head(hidden).float(),
+                past_key_values=out.past_key_values,
+                hidden_states=out.hidden_states,
+                attentions=out.attentions,
+            )
         return self.language_model(
             **llm_inputs,
             position_ids=None,
-            use_cache=bool(use_cache) and not self.training,
+            use_cache=use_cache,
             output_attentions=output_attentions,
             output_hidden_states=output_hidden_states,
             return_dict=True,
@@ -246,6 +271,7 @@ class TinyVLAForActionPrediction(PreTrainedModel):
             "pixel_values": pixel_values,
             "past_key_values": past_key_values,
             "use_cache": kwargs.get("use_cache"),
+            "logits_to_keep": 1,
         }
 
     def _reorder_cache(self, *args: Any, **kwargs: Any) -> Any:

@@ -206,6 +206,8 @@ def plot(outcomes: list[Outcome], types: tuple[str, ...], path: Path, title: str
             if sel:  # levels that ran only, joined, so a --levels 1,3,5 run still shows lines
                 levels.append(lv)
                 rates.append(np.mean(sel))
+        if not levels:
+            continue  # a type this run did not play gets no legend entry
         # Nudged sideways so that types with equal rates do not hide each other.
         x = np.asarray(levels, dtype=float) + 0.05 * (i - (len(types) - 1) / 2)
         ax.plot(x, rates, marker="o", label=shift)
@@ -219,7 +221,7 @@ def plot(outcomes: list[Outcome], types: tuple[str, ...], path: Path, title: str
 
 
 def _title(agent: str) -> str:
-    return f"{agent.capitalize()} agent on the built-in LIBERO-Spatial scene"
+    return f"The {agent} agent on the built-in LIBERO-Spatial scene"
 
 
 def _levels(text: str) -> tuple[int, ...]:

@@ -263,3 +263,16 @@ def test_bc_command_refuses_a_store_without_frames(tmp_path, capsys):
         main(["bc", str(tmp_path), "--out", str(tmp_path / "c")])
     assert exit_info.value.code == 2
     assert "not a rollout store" in capsys.readouterr().err
+
+
+def test_action_token_loss_is_the_full_vocabulary_cross_entropy_with_zero_text_rows():
+    from vlascope_gym.training.bc import action_token_loss
+
+    torch.manual_seed(0)
+    action_logits = torch.randn(4, 7, 256) * 3
+    targets = torch.randint(0, 256, (4, 7))
+    full = torch.cat([action_logits, torch.zeros(4, 7, 1000)], dim=-1)
+    expected = torch.nn.functional.cross_entropy(full.flatten(0, 1), targets.flatten())
+    assert float(action_token_loss(action_logits, targets, 1000)) == pytest.approx(
+        float(expected), rel=1e-6
+    )

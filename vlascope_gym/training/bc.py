@@ -26,9 +26,9 @@ deterministic algorithms on the CPU.
 
 from __future__ import annotations
 
+import io
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -46,6 +46,7 @@ from vlascope_gym.agents.action_tokens import (
     normalize,
 )
 from vlascope_gym.agents.openvla_preprocessing import center_crop, random_crop
+from vlascope_gym.atomic import atomic_write_bytes
 from vlascope_gym.training.config import BCConfig
 from vlascope_gym.training.demo_set import DemoSet
 
@@ -281,11 +282,11 @@ def train_bc(
         history = json.loads(state["history"])
         earlier_wall = float(state["wall_s"])
         losses = json.loads(state["losses"])
-    torch.use_deterministic_algorithms(True)
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True)  # restored below: the caller's setting stays
 
     def save_state() -> None:
-        tmp = state_path.with_name(state_path.name + ".partial")
-        state_path.parent.mkdir(parents=True, exist_ok=True)
+        buffer = io.BytesIO()
         torch.save(
             {
                 "model": model.state_dict(),
@@ -296,9 +297,10 @@ def train_bc(
                 "wall_s": earlier_wall + time.time() - started,
                 "losses": json.dumps(losses),
             },
-            tmp,
+            buffer,
         )
-        os.replace(tmp, state_path)
+        state_path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(state_path, buffer.getvalue())
 
     seq_tokens = model.config.num_patches + 1 + max(len(p) for p in demos.prompts) + 6
     bar = tqdm(total=total, initial=step, desc="bc", unit="step", disable=not progress)
@@ -351,6 +353,7 @@ def train_bc(
                 save_state()
     finally:
         bar.close()
+        torch.use_deterministic_algorithms(was_deterministic)
 
     model.eval()
     if config.dtype == "bfloat16":

@@ -158,6 +158,16 @@ def test_ray_gives_the_store_of_the_local_path_with_shards_and_resume(cluster, r
     assert_same_store(store, reference)
 
 
+def test_ray_stores_frames_at_the_jpeg_quality_asked_as_the_local_path_does(cluster, tmp_path):
+    one = ShiftSampler([1], id_per_task=1, ood_per_type=0, seed=3)
+    settings = {**SETTINGS, "record_frames": True, "jpeg_quality": 60}
+    assert collect(one, tmp_path / "local", **settings).complete
+    assert collect(one, tmp_path / "ray", ray="local", workers=1, **settings).complete
+    local, on_ray = RolloutDataset(tmp_path / "local"), RolloutDataset(tmp_path / "ray")
+    assert on_ray.manifest.frames["jpeg_quality"] == 60 == local.manifest.frames["jpeg_quality"]
+    np.testing.assert_array_equal(on_ray.frames(0), local.frames(0))
+
+
 def test_an_actor_killed_mid_episode_loses_only_that_episode_which_is_retried(
     cluster, reference, tmp_path
 ):

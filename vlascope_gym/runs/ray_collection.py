@@ -69,6 +69,7 @@ def store_writer(config: CollectConfig) -> RolloutWriter:
     return RolloutWriter(
         config.out,
         frame_source=FRAME_KEY if config.record_frames else None,
+        jpeg_quality=config.jpeg_quality,
         agent=config.agent_description(),
         env=config.env_description(),
         shifts=config.shift_description(),
@@ -83,6 +84,7 @@ class _Outbox(RolloutWriter):
         super().__init__(
             os.devnull + ".vlascope-outbox",  # never created: nothing is written here
             frame_source=FRAME_KEY if config.record_frames else None,
+            jpeg_quality=config.jpeg_quality,  # the actor encodes the frames
         )
         self.kept: tuple[Any, list[bytes] | None] | None = None
 

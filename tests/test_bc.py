@@ -36,7 +36,7 @@ from vlascope_gym.runs.demos import DemoProtocol, demo_summary  # noqa: E402
 def demo_store(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos") / "store"
     argv = ["demos", "--tasks", "0", "--init-states", "0-1", "--camera-size", "64"]
-    assert main([*argv, "--out", str(out)]) == 0
+    assert main([*argv, "--gain", "15", "--out", str(out)]) == 0
     return out
 
 
@@ -95,7 +95,7 @@ def test_demos_command_records_successes_with_frames(demo_store, capsys):
 
     ds = RolloutDataset(demo_store)
     assert len(ds) == 2 and ds.successes.all()
-    assert ds.manifest.agent["name"] == "oracle"
+    assert ds.manifest.agent == {"name": "oracle", "version": 1, "config": {"gain": 15.0}}
     assert ds.manifest.shifts["protocol"] == "DemoProtocol"
     assert ds.manifest.frames["jpeg_quality"] == 95
     frames = ds.frames(0)
@@ -107,12 +107,33 @@ def test_demos_command_records_successes_with_frames(demo_store, capsys):
     # Resuming records nothing new.
     argv = ["demos", "--tasks", "0", "--init-states", "0-1", "--camera-size", "64"]
     capsys.readouterr()
-    assert main([*argv, "--out", str(demo_store)]) == 0
+    assert main([*argv, "--gain", "15", "--out", str(demo_store)]) == 0
     assert "2 already stored, 0 recorded now" in capsys.readouterr().out
+    # Another gain is another oracle: refused, the store untouched.
+    assert main([*argv, "--out", str(demo_store)]) == 2
+    assert "agent" in capsys.readouterr().out
+    assert len(RolloutDataset(demo_store)) == 2
     # More initial states join the same store (the state list is not part of its identity).
     more = ["demos", "--tasks", "0", "--init-states", "0-2", "--camera-size", "64", "--limit", "0"]
+    more += ["--gain", "15"]
     assert main([*more, "--out", str(demo_store)]) == 1  # incomplete: state 2 not recorded
     assert "incomplete" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("gain", ["0", "-3", "nan", "inf", "1e6", "fast"])
+def test_demos_command_rejects_an_absurd_gain(gain, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["demos", "--gain", gain, "--out", str(tmp_path / "d")])
+    assert exit_info.value.code == 2
+    assert "--gain must be a number above 0 and at most 1000" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+def test_oracle_gain_is_refused_for_another_agent(tmp_path):
+    from vlascope_gym.runs.collection import CollectConfig
+
+    with pytest.raises(ValueError, match="oracle_gain is for the oracle agent, not 'scripted'"):
+        CollectConfig(out=str(tmp_path), agent="scripted", oracle_gain=15.0)
 
 
 def test_demos_command_rejects_per_task_beyond_the_states(tmp_path, capsys):

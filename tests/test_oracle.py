@@ -75,6 +75,9 @@ def test_oracle_needs_the_built_in_scene():
         OracleAgent(lift)
     lift.close()
     env = gym.make(ENV_ID, camera_size=None)
-    with pytest.raises(ValueError, match="gain must be a positive number"):
-        OracleAgent(env, gain=0.0)
+    for absurd in (0.0, -1.0, float("nan"), float("inf"), 1e6):
+        with pytest.raises(ValueError, match=r"gain must be in \(0, 1000\]"):
+            OracleAgent(env, gain=absurd)
+    with pytest.raises(TypeError, match="gain must be a number"):
+        OracleAgent(env, gain="15")
     env.close()

@@ -87,8 +87,13 @@ class OracleAgent:
                 f"vlascope/LiberoSpatial-v0 env (or a wrapper of one); {type(base).__name__} "
                 f"has no {', '.join(missing)}"
             )
-        if not np.isfinite(gain) or gain <= 0:
-            raise ValueError(f"gain must be a positive number; got {gain!r}")
+        if isinstance(gain, bool) or not isinstance(gain, int | float | np.number):
+            raise TypeError(f"gain must be a number (action units per metre); got {gain!r}")
+        if not 0 < gain <= 1000:  # also false for nan
+            raise ValueError(
+                f"gain must be in (0, 1000] action units per metre (1000 is full scale at "
+                f"1 mm of error); got {gain!r}"
+            )
         self.env = base
         self.gain = float(gain)
         self.last_step: AgentStep | None = None

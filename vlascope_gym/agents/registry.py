@@ -200,6 +200,7 @@ register(
 register(
     "oracle",
     "vlascope_gym.agents.oracle:OracleAgent",
+    options=("gain",),
     per_env=True,
     describe="vlascope_gym.agents.oracle:oracle_identity",
 )

@@ -21,6 +21,7 @@ from vlascope_gym.commands import options
 __all__ = ["add_arguments", "run"]
 
 DEFAULT_OUT = Path("vlascope_out") / "demos"
+MAX_GAIN = 1000.0  # full scale at 1 mm of error: beyond it the controller is bang-bang
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,6 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="store directory")
     parser.add_argument("--workers", type=options.positive_int, default=1, help="processes")
     options.add_scene_arguments(parser)
+    parser.add_argument(
+        "--gain",
+        type=options.float_in(0, MAX_GAIN, "--gain"),
+        default=None,
+        help="the oracle's proportional gain (default 40); lower keeps commands off full scale",
+    )
     parser.add_argument("--seed", type=options.count, default=0, help="the episodes' reset seeds")
     parser.add_argument(
         "--limit", type=options.count, default=None, help="record at most this many, then stop"
@@ -70,7 +77,12 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         result = record_demos(
-            protocol, args.out, workers=args.workers, limit=args.limit, **options.scene_kwargs(args)
+            protocol,
+            args.out,
+            gain=args.gain,
+            workers=args.workers,
+            limit=args.limit,
+            **options.scene_kwargs(args),
         )
     except (StoreMismatchError, ValueError) as err:
         print(f"vlascope demos: {err}")

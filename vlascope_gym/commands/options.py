@@ -119,6 +119,23 @@ def int_at_least(low: int, what: str | None = None):
     return parse
 
 
+def float_in(low: float, high: float, what: str):
+    """An argparse ``type`` that takes a number in ``(low, high]`` and names the range."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not low < value <= high:  # also false for nan
+            raise argparse.ArgumentTypeError(
+                f"{what} must be a number above {low:g} and at most {high:g}; got {text!r}"
+            )
+        return value
+
+    return parse
+
+
 positive_int = int_at_least(1)
 count = int_at_least(0)
 

@@ -94,6 +94,8 @@ class CollectConfig:
         unnorm_key: OpenVLA's action statistics key.
         trust_remote_code: run an OpenVLA checkpoint's own model code.
         agent_seed: the scripted agent's seed.
+        oracle_gain: the oracle's proportional gain (:class:`~vlascope_gym.agents.
+            OracleAgent`); ``None`` keeps its default.
         camera_size: side of the rendered agentview image.
         max_steps: the action budget (LIBERO-Spatial's is 220).
         visual_quality: the env's ``"fast"`` (low-poly visual meshes) or ``"full"``.
@@ -109,6 +111,7 @@ class CollectConfig:
     unnorm_key: str = "libero_spatial"
     trust_remote_code: bool = False
     agent_seed: int = 0
+    oracle_gain: float | None = None
     camera_size: int = 256
     max_steps: int = 220
     visual_quality: str = "fast"
@@ -126,6 +129,8 @@ class CollectConfig:
                 f"agent {self.agent!r} needs a checkpoint directory (--checkpoint PATH): an "
                 "OpenVLA checkpoint, or a TinyVLA one made by TinyVLA(...).save_pretrained(PATH)"
             )
+        if self.oracle_gain is not None and "gain" not in e.options:
+            raise ValueError(f"oracle_gain is for the oracle agent, not {self.agent!r}")
         if "checkpoint" not in e.options and self.checkpoint:
             takers = [n for n in _available_agents() if "checkpoint" in entry(n).options]
             raise ValueError(
@@ -142,6 +147,7 @@ class CollectConfig:
             checkpoint=self.checkpoint,
             unnorm_key=self.unnorm_key,
             trust_remote_code=self.trust_remote_code,
+            **({} if self.oracle_gain is None else {"gain": self.oracle_gain}),
         )
 
     def agent_description(self) -> dict[str, Any]:
@@ -258,6 +264,7 @@ def collect(
     checkpoint: str | Path | None = None,
     unnorm_key: str = "libero_spatial",
     trust_remote_code: bool = False,
+    oracle_gain: float | None = None,
     camera_size: int = 256,
     max_steps: int = 220,
     visual_quality: str = "fast",
@@ -279,6 +286,7 @@ def collect(
             :class:`~vlascope_gym.runs.demos.DemoProtocol`).
         out: the store directory (created if needed).
         agent: ``"scripted"``, ``"oracle"`` or ``"openvla"`` (with ``checkpoint``).
+        oracle_gain: the oracle's proportional gain (``None``: its default, 40).
         visual_quality: ``"fast"`` (low-poly visual meshes, same physics) or ``"full"``.
         workers: processes; 1 runs in this process. With ``ray``: actors in all (over
             the cluster's nodes, as its resources allow; one CPU each).
@@ -328,6 +336,7 @@ def collect(
         checkpoint=None if checkpoint is None else str(checkpoint),
         unnorm_key=unnorm_key,
         trust_remote_code=trust_remote_code,
+        oracle_gain=oracle_gain,
         agent_seed=protocol.seed,
         camera_size=camera_size,
         max_steps=max_steps,

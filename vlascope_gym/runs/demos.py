@@ -122,6 +122,7 @@ def record_demos(
     protocol: DemoProtocol,
     out: str | Path,
     *,
+    gain: float | None = None,
     camera_size: int = 256,
     max_steps: int = 220,
     visual_quality: str = "fast",
@@ -130,13 +131,19 @@ def record_demos(
     progress: bool = True,
     limit: int | None = None,
 ):
-    """Run the protocol with the oracle into ``out``, frames included (resumable)."""
+    """Run the protocol with the oracle into ``out``, frames included (resumable).
+
+    ``gain`` is the oracle's proportional gain (``None``: its default). A lower gain keeps
+    more commands below full scale, so the targets vary smoothly with the scene instead of
+    jumping between -1, 0 and +1; a store holds one gain (its agent record says which).
+    """
     from vlascope_gym.runs.collection import collect
 
     return collect(
         protocol,
         out,
         agent="oracle",
+        oracle_gain=gain,
         camera_size=camera_size,
         max_steps=max_steps,
         visual_quality=visual_quality,

@@ -472,3 +472,47 @@ def test_absurd_action_statistics_are_refused_before_the_weights_load(
 
 def test_weights_come_from_safetensors(tiny_dir):
     assert list(tiny_dir.glob("*.safetensors")) and not list(tiny_dir.glob("*.bin"))
+
+
+def test_an_action_rows_head_decodes_as_a_full_head_with_zero_text_rows(tmp_path):
+    """``action_head_only``: 256 output rows, every other logit exactly 0; the same actions,
+    representations and logits as the full head holding those rows and zeros elsewhere."""
+    sizes = dict(hidden_size=32, patch_size=28, fused=False)
+    full = TinyVLA(seed=1, **sizes)
+    rows = TinyVLA(seed=1, action_head_only=True, spread_action_rows=False, **sizes)
+    head = full.model.get_output_embeddings().weight
+    assert rows.model.action_rows().shape == (256, 32) and head.shape == (32064, 32)
+    with torch.no_grad():
+        kept = full.model.action_rows().clone()
+        head.zero_()
+        full.model.action_rows().copy_(kept)
+        for name, value in full.model.state_dict().items():
+            if name != "language_model.lm_head.weight":
+                rows.model.state_dict()[name].copy_(value)
+        rows.model.action_rows().copy_(kept)
+    a = OpenVLAAgent.from_pretrained(full.save_pretrained(tmp_path / "full"))
+    b = OpenVLAAgent.from_pretrained(rows.save_pretrained(tmp_path / "rows"))
+    assert (tmp_path / "rows" / "model.safetensors").stat().st_size < 0.7 * (
+        tmp_path / "full" / "model.safetensors"
+    ).stat().st_size
+    hidden = torch.randn(3, 32)
+    with torch.no_grad():
+        logits = b.model.get_output_embeddings()(hidden)
+        np.testing.assert_allclose(
+            logits.numpy(), a.model.get_output_embeddings()(hidden).numpy(), atol=1e-5
+        )
+    assert (
+        logits.shape == (3, 32064) and not logits[:, :31744].any() and logits[:, 31744:32000].all()
+    )
+    for seed in range(3):
+        obs = obs_of(render(seed))
+        a.reset()
+        b.reset()
+        sa, sb = a.act(obs), b.act(obs)
+        np.testing.assert_array_equal(sa.command, sb.command)
+        np.testing.assert_allclose(sa.representation, sb.representation, rtol=1e-5, atol=1e-6)
+
+
+def test_an_action_rows_head_cannot_be_tied_to_the_input_embedding():
+    with pytest.raises(ValueError, match="pass tie_word_embeddings=False"):
+        TinyVLA(seed=0, hidden_size=16, action_head_only=True, tie_word_embeddings=True)

@@ -7,11 +7,12 @@ lengths are right-padded; with causal attention a pad never reaches an earlier p
 no attention mask is needed. The logits are computed at the seven target positions only,
 through the model's own ``embed_multimodal``, decoder and ``lm_head``: the same modules
 ``generate`` runs at inference. The loss is the cross-entropy over the whole vocabulary
-(OpenVLA's), computed in closed form: the output embedding's text rows are held at zero (the
-input embeddings are separate and trained), so every text token's logit is 0 and only the 256
-action rows need a product (:func:`action_token_loss`); a full-vocabulary ``lm_head`` would
-be about 40 % of a training step at width 128. Greedy decoding then emits an action token
-whenever one has a positive logit, which training drives the target's to.
+(OpenVLA's), computed in closed form: the output embedding holds the 256 action rows only
+(``TinyVLAConfig.action_head_only``; the input embeddings are separate and trained), so every
+text token's logit is 0 and only the action rows need a product (:func:`action_token_loss`);
+a full-vocabulary ``lm_head`` would be about 40 % of a training step at width 128, and half
+of a greedy action's time at inference. Greedy decoding then emits an action token whenever
+one has a positive logit, which training drives the target's to.
 
 Images: the uncropped 224 px image of :mod:`~vlascope_gym.training.demo_set`, a random
 square crop of 90 % of its area resized back to 224 (OpenVLA's fine-tuning augmentation,
@@ -131,17 +132,16 @@ class _Batches:
         }
 
 
-def _action_logits(model: Any, batch: dict[str, Any], first_id: int) -> torch.Tensor:
+def _action_logits(model: Any, batch: dict[str, Any]) -> torch.Tensor:
     """``(B, 7, 256)`` logits of the action tokens at the seven action-predicting positions:
-    the ``lm_head`` rows ``first_id .. first_id + 255`` (the others are zero; see
+    the output embedding's action rows (every other token's logit is zero; see
     :func:`action_token_loss`)."""
     embeds, _, _ = model.embed_multimodal(batch["input_ids"], batch["pixel_values"])
     hidden = model.language_model.model(inputs_embeds=embeds).last_hidden_state
     n_patches = model.config.num_patches
     positions = batch["first"][:, None] + n_patches + torch.arange(N_ACTION_DIM)[None, :]
     picked = hidden[torch.arange(len(positions))[:, None], positions]
-    rows = model.language_model.lm_head.weight[first_id : first_id + N_ACTION_BINS]
-    return picked @ rows.T
+    return picked @ model.action_rows().T
 
 
 def action_token_loss(
@@ -168,15 +168,13 @@ def _greedy_correct(action_logits: torch.Tensor, targets: torch.Tensor) -> torch
 
 
 @torch.no_grad()
-def _validate(
-    model: Any, batches: _Batches, idx: np.ndarray, batch_size: int, first_id: int, n_zero: int
-) -> dict:
+def _validate(model: Any, batches: _Batches, idx: np.ndarray, batch_size: int, n_zero: int) -> dict:
     model.eval()
     correct = np.zeros(N_ACTION_DIM)
     loss_sum = 0.0
     for start in range(0, len(idx), batch_size):
         batch = batches(idx[start : start + batch_size], None)
-        logits = _action_logits(model, batch, first_id)
+        logits = _action_logits(model, batch)
         loss_sum += float(action_token_loss(logits, batch["targets"], n_zero, reduction="sum"))
         correct += _greedy_correct(logits, batch["targets"]).sum(0).numpy()
     model.train()
@@ -214,6 +212,7 @@ def train_bc(
     from tqdm.auto import tqdm
 
     from vlascope_gym.agents.tinyvla import TinyVLA
+    from vlascope_gym.agents.tinyvla.modeling import ActionRowsHead
 
     config = (config or BCConfig()).validate()
     out = Path(out)
@@ -238,14 +237,15 @@ def train_bc(
     first_id = int(model.config.text_config.vocab_size - model.config.pad_to_multiple_of)
     first_id -= N_ACTION_BINS
     n_zero = vocab - N_ACTION_BINS
-    with torch.no_grad():
-        # Text rows of the output embedding at zero (and kept there: they get no gradient,
-        # and AdamW's update and decay of a zero row with zero moments is zero), so a text
-        # token's logit is 0 and the full-vocabulary loss has a closed form.
-        head = model.language_model.lm_head.weight
-        action_rows = head[first_id : first_id + N_ACTION_BINS].clone()
-        head.zero_()
-        head[first_id : first_id + N_ACTION_BINS] = action_rows
+    if not isinstance(model.get_output_embeddings(), ActionRowsHead):
+        with torch.no_grad():
+            # A full head (a checkpoint's own config): its text rows at zero and kept there
+            # (no gradient reaches them, and AdamW's update and decay of a zero row with
+            # zero moments is zero), so text logits are 0 as with the action-rows head.
+            head = model.get_output_embeddings().weight
+            action_rows = model.action_rows().clone()
+            head.zero_()
+            model.action_rows().copy_(action_rows)
     tokenizer = ActionTokenizer(first_id + N_ACTION_BINS, N_ACTION_BINS)
     stats_arrays = action_stats(norm_stats, UNNORM_KEY)
     token_ids = tokenizer.encode(normalize(demos.commands, stats_arrays)).astype(np.int64)
@@ -319,7 +319,7 @@ def train_bc(
             batch = batches(idx, rng)
             for group in optimizer.param_groups:
                 group["lr"] = _lr_at(step, total, config)
-            logits = _action_logits(model, batch, first_id)
+            logits = _action_logits(model, batch)
             loss = action_token_loss(logits, batch["targets"], n_zero)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -344,9 +344,7 @@ def train_bc(
                 if not end_of_epoch:
                     record["partial"] = True  # stopped by max_steps inside the epoch
                 if len(val_idx):
-                    record.update(
-                        _validate(model, batches, val_idx, config.batch_size, first_id, n_zero)
-                    )
+                    record.update(_validate(model, batches, val_idx, config.batch_size, n_zero))
                 history.append(record)
                 bar.write(json.dumps(record))
             if step % config.save_every == 0 or end_of_epoch or step == stop:

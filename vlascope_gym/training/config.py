@@ -76,9 +76,10 @@ class BCConfig:
 
     def model_kwargs(self) -> dict[str, Any]:
         """The :class:`~vlascope_gym.agents.tinyvla.TinyVLA` arguments of a model to train:
-        these sizes, separate input and output embeddings (the output's text rows are held
-        at zero, see :func:`~vlascope_gym.training.bc.action_token_loss`), Llama's
-        initialisation scale, no untrained-decoding adjustment."""
+        these sizes, separate input and output embeddings with an output embedding of the
+        action rows only (every text token's logit is 0, see
+        :func:`~vlascope_gym.training.bc.action_token_loss`), Llama's initialisation scale,
+        no untrained-decoding adjustment."""
         return {
             "hidden_size": self.hidden_size,
             "num_layers": self.num_layers,
@@ -89,4 +90,5 @@ class BCConfig:
             "tie_word_embeddings": False,
             "initializer_range": 0.02,
             "spread_action_rows": False,
+            "action_head_only": True,
         }

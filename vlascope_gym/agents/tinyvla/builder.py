@@ -82,6 +82,8 @@ class TinyVLA:
             train).
         spread_action_rows: make the untrained model's greedy decoding emit varied action
             tokens (see :meth:`_spread_action_rows`); off for a model about to be trained.
+        action_head_only: an output embedding of the 256 action rows only, every other
+            token's logit exactly 0 (``TinyVLAConfig.action_head_only``; the trained model's).
 
     Example:
         >>> import tempfile
@@ -106,6 +108,7 @@ class TinyVLA:
         tie_word_embeddings: bool = False,
         initializer_range: float = 1.0,
         spread_action_rows: bool = True,
+        action_head_only: bool = False,
     ) -> None:
         for name, value in (
             ("hidden_size", hidden_size),
@@ -123,6 +126,11 @@ class TinyVLA:
             )
         if not np.isfinite(initializer_range) or not 0 < initializer_range <= 10:
             raise ValueError(f"initializer_range must be in (0, 10], got {initializer_range!r}")
+        if action_head_only and tie_word_embeddings:
+            raise ValueError(
+                "action_head_only (256 output rows) cannot share the 32,064-row input "
+                "embedding: pass tie_word_embeddings=False"
+            )
         self.seed = int(seed)
         text_config = tiny_llama_config(hidden_size, num_layers, num_heads)
         text_config["tie_word_embeddings"] = bool(tie_word_embeddings)
@@ -134,6 +142,7 @@ class TinyVLA:
             norm_stats=norm_stats if norm_stats is not None else DEFAULT_NORM_STATS,
             initializer_range=float(initializer_range),
             tie_word_embeddings=bool(tie_word_embeddings),
+            action_head_only=bool(action_head_only),
         )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
@@ -179,7 +188,7 @@ class TinyVLA:
         mean = torch.cat(states).mean(0)
         unit = mean / mean.norm()
         with torch.no_grad():
-            rows = self.model.get_output_embeddings().weight[first:LLAMA_VOCAB_SIZE]
+            rows = self.model.action_rows()
             rows -= (rows @ unit)[:, None] * unit[None, :]
             rows *= ACTION_LOGIT_GAIN / rows.norm(dim=1, keepdim=True)
 

@@ -52,6 +52,11 @@ class TinyVLAConfig(PretrainedConfig):
         pad_token_id: ``<PAD>`` id (32000).
         pad_to_multiple_of: vocabulary padding; the text vocabulary is
             ``text_config.vocab_size - pad_to_multiple_of``.
+        action_head_only: the output embedding holds the ``n_action_bins`` action rows
+            only, and every other token's logit is exactly 0: what a full ``lm_head`` whose
+            other rows are zero gives (a model trained by :mod:`vlascope_gym.training`),
+            at a fraction of the cost (at width 128 the full 32,064-row head was half of a
+            greedy action's time).
     """
 
     model_type = MODEL_TYPE
@@ -68,6 +73,7 @@ class TinyVLAConfig(PretrainedConfig):
         pad_token_id: int = LLAMA_VOCAB_SIZE,
         pad_to_multiple_of: int = 64,
         initializer_range: float = 1.0,
+        action_head_only: bool = False,
         **kwargs: Any,
     ) -> None:
         if image_size % patch_size:
@@ -85,6 +91,7 @@ class TinyVLAConfig(PretrainedConfig):
         self.n_action_bins = int(n_action_bins)
         self.pad_to_multiple_of = int(pad_to_multiple_of)
         self.initializer_range = float(initializer_range)
+        self.action_head_only = bool(action_head_only)
         kwargs.setdefault("bos_token_id", 1)
         kwargs.setdefault("eos_token_id", 2)
         super().__init__(pad_token_id=pad_token_id, **kwargs)

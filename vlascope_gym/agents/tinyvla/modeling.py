@@ -96,6 +96,29 @@ class TinyProjector(nn.Module):
         return self.layers(patches)
 
 
+class ActionRowsHead(nn.Module):
+    """An output embedding with only the action tokens' rows: ``vocab_size`` logits, exactly
+    0 for every other token (a full ``lm_head`` whose other rows are zero, computed as such).
+
+    ``weight`` is ``(n_rows, hidden)``: the rows of tokens ``first .. first + n_rows - 1``.
+    """
+
+    def __init__(self, hidden_size: int, vocab_size: int, first: int, n_rows: int) -> None:
+        super().__init__()
+        if not 0 <= first <= vocab_size - n_rows:
+            raise ValueError(
+                f"rows {first}..{first + n_rows - 1} outside a {vocab_size} vocabulary"
+            )
+        self.vocab_size, self.first = int(vocab_size), int(first)
+        self.weight = nn.Parameter(torch.empty(n_rows, hidden_size))
+
+    def forward(self, hidden: torch.Tensor) -> torch.Tensor:
+        rows = nn.functional.linear(hidden, self.weight)
+        logits = rows.new_zeros(*hidden.shape[:-1], self.vocab_size)
+        logits[..., self.first : self.first + rows.shape[-1]] = rows
+        return logits
+
+
 class TinyVLAForActionPrediction(PreTrainedModel):
     """An OpenVLA-shaped vision-language-action model (see the module docstring)."""
 
@@ -121,6 +144,18 @@ class TinyVLAForActionPrediction(PreTrainedModel):
         self.action_tokenizer = ActionTokenizer(
             config.text_config.vocab_size - config.pad_to_multiple_of, config.n_action_bins
         )
+        if getattr(config, "action_head_only", False):
+            if config.text_config.tie_word_embeddings:
+                raise ValueError(
+                    "this config asks for an action-rows-only output embedding tied to the "
+                    "full input embedding: set text_config.tie_word_embeddings to false"
+                )
+            self.language_model.lm_head = ActionRowsHead(
+                config.text_config.hidden_size,
+                config.text_config.vocab_size,
+                self.first_action_id,
+                config.n_action_bins,
+            )
         self.bins = self.action_tokenizer.bins
         self.bin_centers = self.action_tokenizer.bin_centers
         self.vocab_size = self.action_tokenizer.vocab_size
@@ -130,15 +165,29 @@ class TinyVLAForActionPrediction(PreTrainedModel):
         # Untrained, a model initialised at OpenVLA's std (0.02) barely lets the image reach
         # the last position; fan-in scaling keeps every layer's signal at unit size, so the
         # outputs depend on the image and the instruction as a trained model's do.
-        if isinstance(module, (nn.Linear, nn.Conv2d)):
+        if isinstance(module, (nn.Linear, nn.Conv2d, ActionRowsHead)):
             fan_in = module.weight[0].numel()
             module.weight.data.normal_(mean=0.0, std=fan_in**-0.5)
-            if module.bias is not None:
+            if getattr(module, "bias", None) is not None:
                 module.bias.data.zero_()
         elif isinstance(module, nn.Embedding):
             module.weight.data.normal_(mean=0.0, std=self.config.initializer_range)
         elif isinstance(module, PatchFeaturizer):
             module.pos_embed.data.normal_(mean=0.0, std=self.config.initializer_range)
+
+    @property
+    def first_action_id(self) -> int:
+        """The token id of the first action bin (the action tokens end the text vocabulary)."""
+        text_vocab = self.config.text_config.vocab_size - self.config.pad_to_multiple_of
+        return text_vocab - self.config.n_action_bins
+
+    def action_rows(self) -> torch.Tensor:
+        """The ``(n_action_bins, hidden)`` output-embedding rows of the action tokens (a view:
+        writing it writes the head), whichever head the model has."""
+        head = self.get_output_embeddings()
+        if isinstance(head, ActionRowsHead):
+            return head.weight
+        return head.weight[self.first_action_id : self.first_action_id + self.config.n_action_bins]
 
     # === PreTrainedModel boilerplate, delegated to the language model as in Prismatic ===
     def get_input_embeddings(self) -> nn.Module:

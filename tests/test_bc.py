@@ -205,6 +205,17 @@ def test_demo_set_pairs_each_command_with_the_frame_it_was_chosen_on(demo_store,
     assert set(demo_set.init_states[held]) == {1} and set(demo_set.init_states[train]) == {0}
 
 
+def test_demo_set_is_the_same_read_on_several_threads(demo_store, demo_set):
+    from vlascope_gym.agents.tinyvla.tokenizer import build_tokenizer
+    from vlascope_gym.training import load_demo_set
+
+    again = load_demo_set(demo_store, build_tokenizer(), progress=False, threads=3)
+    np.testing.assert_array_equal(again.images, demo_set.images)
+    np.testing.assert_array_equal(again.commands, demo_set.commands)
+    with pytest.raises(ValueError, match="threads must be an int in 1-256"):
+        load_demo_set(demo_store, build_tokenizer(), progress=False, threads=0)
+
+
 def test_train_bc_learns_and_the_checkpoint_runs_through_openvla_agent(demo_set, tmp_path):
     from vlascope_gym.agents import OpenVLAAgent
     from vlascope_gym.training import BCConfig, train_bc

@@ -103,7 +103,9 @@ def run(args: argparse.Namespace) -> int:
         config = BCConfig(
             **options, val_init_states=tuple(args.val_init_states), dtype=args.dtype
         ).validate()
-        demos = load_demo_set(args.demos, build_tokenizer(), limit=args.limit)
+        demos = load_demo_set(
+            args.demos, build_tokenizer(), limit=args.limit, threads=torch.get_num_threads()
+        )
     except ValueError as err:
         print(f"vlascope bc: {err}")
         return 2

@@ -54,7 +54,12 @@ class DemoSet:
 
 
 def load_demo_set(
-    store: str | Path, tokenizer: Any, *, progress: bool = True, limit: int | None = None
+    store: str | Path,
+    tokenizer: Any,
+    *,
+    progress: bool = True,
+    limit: int | None = None,
+    threads: int = 1,
 ) -> DemoSet:
     """Read a store made by ``vlascope demos`` (any store with frames and 7-D commands).
 
@@ -63,7 +68,11 @@ def load_demo_set(
         tokenizer: the checkpoint's tokenizer (``processor.tokenizer``).
         progress: a progress bar over the demonstrations.
         limit: read at most this many successful demonstrations (for smoke tests).
+        threads: frames preprocessed at once (Pillow's JPEG and resampling release the
+            GIL); the result does not depend on it.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from tqdm.auto import tqdm
 
     from vlascope_gym.agents.action_tokens import EMPTY_TOKEN_ID
@@ -71,6 +80,8 @@ def load_demo_set(
     from vlascope_gym.agents.openvla_preprocessing import openvla_libero_image
     from vlascope_gym.data.dataset import RolloutDataset
 
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= 256:
+        raise ValueError(f"threads must be an int in 1-256, got {threads!r}")
     ds = RolloutDataset(store)
     if ds.manifest.frames is None:
         raise ValueError(
@@ -93,36 +104,44 @@ def load_demo_set(
     prompt_ids: list[np.ndarray] = []
     trajectories = []
     at = 0
-    for i in tqdm(keep, desc="demonstrations", unit="demo", disable=not progress):
-        rollout, info = ds[i], ds.info[i]
-        if rollout.commands.ndim != 2 or rollout.commands.shape[1] != 7:
-            raise ValueError(
-                f"{info.path}: commands of shape {rollout.commands.shape}; behaviour cloning "
-                "needs OpenVLA's 7-D commands"
-            )
-        frames = ds.frames(i)
-        T = rollout.T
-        if len(frames) != T + 1:
-            raise ValueError(
-                f"{info.path}: {len(frames)} frames for {T} steps; expected T + 1 (the reset "
-                "observation and one per step)"
-            )
-        if info.init_state_id is None:
-            raise ValueError(f"{info.path} has no init_state_id; the split needs it")
-        if rollout.instruction not in prompts:
-            ids = tokenizer(openvla_prompt(rollout.instruction))["input_ids"]
-            if ids[-1] != EMPTY_TOKEN_ID:
-                ids = [*ids, EMPTY_TOKEN_ID]
-            prompts[rollout.instruction] = len(prompt_ids)
-            prompt_ids.append(np.asarray(ids, np.int64))
-        for t in range(T):
-            images[at + t] = openvla_libero_image(frames[t], center_crop_image=False)
-        commands[at : at + T] = rollout.commands
-        prompt_index[at : at + T] = prompts[rollout.instruction]
-        tasks[at : at + T] = rollout.task_id
-        init_states[at : at + T] = info.init_state_id
-        trajectories.append(np.asarray(rollout.commands, np.float64))
-        at += T
+    pool = ThreadPoolExecutor(threads)
+
+    def uncropped(frame: np.ndarray) -> np.ndarray:
+        return openvla_libero_image(frame, center_crop_image=False)
+
+    try:
+        for i in tqdm(keep, desc="demonstrations", unit="demo", disable=not progress):
+            rollout, info = ds[i], ds.info[i]
+            if rollout.commands.ndim != 2 or rollout.commands.shape[1] != 7:
+                raise ValueError(
+                    f"{info.path}: commands of shape {rollout.commands.shape}; behaviour cloning "
+                    "needs OpenVLA's 7-D commands"
+                )
+            frames = ds.frames(i)
+            T = rollout.T
+            if len(frames) != T + 1:
+                raise ValueError(
+                    f"{info.path}: {len(frames)} frames for {T} steps; expected T + 1 (the reset "
+                    "observation and one per step)"
+                )
+            if info.init_state_id is None:
+                raise ValueError(f"{info.path} has no init_state_id; the split needs it")
+            if rollout.instruction not in prompts:
+                ids = tokenizer(openvla_prompt(rollout.instruction))["input_ids"]
+                if ids[-1] != EMPTY_TOKEN_ID:
+                    ids = [*ids, EMPTY_TOKEN_ID]
+                prompts[rollout.instruction] = len(prompt_ids)
+                prompt_ids.append(np.asarray(ids, np.int64))
+            for t, image in enumerate(pool.map(uncropped, frames[:T])):
+                images[at + t] = image
+            commands[at : at + T] = rollout.commands
+            prompt_index[at : at + T] = prompts[rollout.instruction]
+            tasks[at : at + T] = rollout.task_id
+            init_states[at : at + T] = info.init_state_id
+            trajectories.append(np.asarray(rollout.commands, np.float64))
+            at += T
+    finally:
+        pool.shutdown()
     if not np.all(np.isfinite(commands)):
         raise ValueError(f"{store}: the commands hold non-finite values")
     return DemoSet(

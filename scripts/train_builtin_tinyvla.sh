@@ -8,19 +8,21 @@
 #   scripts/train_builtin_tinyvla.sh [DATA]      (DATA default: vlascope_out/tinyvla)
 #   WORKERS=2 scripts/train_builtin_tinyvla.sh   (episode processes; default 2)
 #
-# Initial states 0-19 of every task are demonstrated (18-19 held out for validation);
-# 20-49 stay unseen, and the rates are measured on 40-49.
+# Initial states 0-39 of every task are demonstrated by the oracle at gain 15 (its commands
+# stay off full scale more often than at its default 40, so the targets vary smoothly with
+# the scene); 35-39 are held out for validation, 40-49 stay unseen and the rates are
+# measured on them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA="${1:-vlascope_out/tinyvla}"
 WORKERS="${WORKERS:-2}"
 START=$(date +%s)
 
-vlascope demos --tasks 0-9 --init-states 0-19 --workers "$WORKERS" --out "$DATA/demos"
+vlascope demos --tasks 0-9 --init-states 0-39 --gain 15 --workers "$WORKERS" --out "$DATA/demos"
 DEMOS_DONE=$(date +%s)
-vlascope bc "$DATA/demos" --out "$DATA/checkpoint" --val-init-states 18-19 \
-    --epochs 5 --batch-size 32 --lr 1.5e-3 --hidden-size 128 --layers 4 --heads 4 \
-    --vision-dim 64 --patch-size 28 --dtype bfloat16
+vlascope bc "$DATA/demos" --out "$DATA/checkpoint" --val-init-states 35-39 \
+    --epochs 7 --batch-size 32 --lr 1.5e-3 --hidden-size 128 --layers 4 --heads 4 \
+    --vision-dim 128 --patch-size 28 --dtype bfloat16
 TRAINED=$(date +%s)
 python benchmarks/agent_rates.py --agent openvla --checkpoint "$DATA/checkpoint" \
     --tasks 0-9 --inits 10 --first-init 40 --shifted 0 --workers "$WORKERS" \

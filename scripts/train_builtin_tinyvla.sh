@@ -21,7 +21,7 @@ START=$(date +%s)
 vlascope demos --tasks 0-9 --init-states 0-39 --gain 15 --workers "$WORKERS" --out "$DATA/demos"
 DEMOS_DONE=$(date +%s)
 vlascope bc "$DATA/demos" --out "$DATA/checkpoint" --val-init-states 35-39 \
-    --epochs 7 --batch-size 32 --lr 1.5e-3 --hidden-size 128 --layers 4 --heads 4 \
+    --epochs 6 --batch-size 32 --lr 1.5e-3 --hidden-size 128 --layers 4 --heads 4 \
     --vision-dim 128 --patch-size 28 --dtype bfloat16
 TRAINED=$(date +%s)
 python benchmarks/agent_rates.py --agent openvla --checkpoint "$DATA/checkpoint" \

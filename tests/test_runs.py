@@ -13,7 +13,7 @@ def test_scene_cache_refuses_bad_arguments_by_name():
         SceneCache("nope")
     with pytest.raises(ValueError, match="keep must be an int >= 1"):
         SceneCache("oracle", keep=0)
-    with pytest.raises(ValueError, match="agent 'oracle' takes no options; got seed"):
+    with pytest.raises(ValueError, match="agent 'oracle' takes gain; got seed"):
         SceneCache("oracle", {"seed": 1}).get(0)
 
 

@@ -234,8 +234,7 @@ def train_bc(
     tiny = TinyVLA(config.seed, norm_stats=norm_stats, **config.model_kwargs())
     model = tiny.model.train()
     vocab = int(model.config.text_config.vocab_size)
-    first_id = int(model.config.text_config.vocab_size - model.config.pad_to_multiple_of)
-    first_id -= N_ACTION_BINS
+    first_id = model.first_action_id
     n_zero = vocab - N_ACTION_BINS
     if not isinstance(model.get_output_embeddings(), ActionRowsHead):
         with torch.no_grad():

@@ -204,6 +204,11 @@ class RiskSession:
         Returns what :meth:`commit` takes; a ValueError names what is wrong (shape, NaN or
         inf, an element far outside the training range, a missing representation).
         """
+        c, m, h = self._validate(command, representation)
+        return (self, self.step, c, m, h)
+
+    def _validate(self, command, representation) -> tuple:
+        """:meth:`check`'s work: ``(command, magnitudes, representation)`` once valid."""
         # The hot path is inline (a float ndarray of the right shape); the rest is converted,
         # and every refusal is explained, in the methods below.
         if type(command) is np.ndarray and command.dtype.kind == "f" and command.shape == (7,):
@@ -228,23 +233,20 @@ class RiskSession:
                     f"representation is required from step k_min = {self.k_min}: pass the "
                     f"({self.d_h},) hidden state of step {self.step + 1}"
                 )
-            return (self, self.step, c, m, None)
-        if not (type(h) is np.ndarray and h.shape == self._h_shape and h.dtype.kind == "f"):
-            h = self._as_representation(h)
+            return c, m, None
         # h . h (and u . aggregate in commit) through BLAS directly, the routines np.dot
         # calls for float32 and float64: np.dot's own overhead (0.5 us a call) is a tenth of
-        # the update. f2py converts a byte-swapped array; other float dtypes go to np.dot.
-        char = h.dtype.char
-        if char == "f":
+        # the update. A VLA's float32 hidden state is read as it is; anything else becomes
+        # a native float64 array first (f2py would convert a byte-swapped one per call).
+        if type(h) is np.ndarray and h.dtype.char == "f" and h.shape == self._h_shape:
             hh = sdot(h, h)
-        elif char == "d":
+        else:
+            h = self._as_representation(h)
             hh = ddot(h, h)
-        else:  # float(): a NumPy scalar comparison costs more than the dot product itself
-            hh = float(np.dot(h, h))
         if not hh <= self._h_square_limit:  # False for NaN and inf too
             # The exact check names the bad element; a large but valid h passes it.
             self.ranges.check_representation(h)
-        return (self, self.step, c, m, h)
+        return c, m, h
 
     def _refuse_command(self, c: list[float]) -> None:
         if not all(map(math.isfinite, c)):
@@ -269,6 +271,11 @@ class RiskSession:
         session, step, c, m, h = checked
         if session is not self or step != self.step or self._skipped:
             self._refuse_checked(session, step, "score it")
+        return self._add(c, m, h)
+
+    def _add(self, c: list[float], m: tuple, h) -> float:
+        """:meth:`commit`'s work, on inputs :meth:`_validate` accepted at this step."""
+        step = self.step
         k = step + 1
         k_min, actions, w_sums, w_pairs, offset, needs_rep, reps, u = self._constants
         if k > k_min:  # push_weighted replaces the lists: these stay as they are
@@ -329,7 +336,11 @@ class RiskSession:
             representation: ``(d_h,)`` hidden state; may be None before step ``k_min`` and
                 for models that do not use the representation.
         """
-        return self.commit(self.check(command, representation))
+        # check() then commit() without the checked step's round trip (a twentieth of it)
+        if self._skipped:
+            self._refuse_checked(self, self.step, "score it")
+        c, m, h = self._validate(command, representation)
+        return self._add(c, m, h)
 
     @property
     def action_features(self) -> np.ndarray:

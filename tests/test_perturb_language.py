@@ -60,6 +60,46 @@ def test_no_surface_form_names_two_concepts():
         assert sum(noun in ws for ws in words_of.values()) == 1, noun
 
 
+def _relation_reworded_nouns_kept(instruction: str, text: str) -> bool:
+    """The source relation in other words, every object named as LIBERO names it."""
+    source = instruction[len("pick up the black bowl ") : -len(" and place it on the plate")]
+    meaning = interpret(instruction)
+    keys = (meaning.target, *meaning.refs, meaning.goal)
+    return f"bowl {source}" not in text and all(
+        f"the {lx.OBJECTS[k].canonical}" in text for k in keys
+    )
+
+
+def test_rewrites_reword_the_relation_with_the_nouns_kept():
+    # Real paraphrase sets are full of these; before the relative clauses and "from"
+    # prepositions they were 2 % of the pool.
+    for instruction in INSTRUCTIONS:
+        pool = rewrite_pool(instruction)
+        share = np.mean([_relation_reworded_nouns_kept(instruction, r.text) for r in pool])
+        assert share >= 0.15, (instruction, share)
+    texts = [r.text for t in INSTRUCTIONS for r in rewrite_pool(t)]
+    for phrase in (
+        "bowl from the top drawer of the wooden cabinet",
+        "bowl adjacent to the",
+        "bowl in the middle of the table",
+        "bowl that sits",
+        "bowl from between the plate and the ramekin",
+    ):
+        assert any(phrase in t for t in texts), phrase
+
+
+def test_the_scripted_agent_does_not_read_the_new_relations():
+    # Its parser knows LIBERO's words only, so a reworded relation is a real shift for it.
+    from vlascope_gym.agents.scripted.instruction import parse_instruction
+
+    reworded = (
+        "pick up the black bowl from the top drawer of the wooden cabinet and place it on the plate"
+    )
+    assert interpret(reworded) == interpret(INSTRUCTIONS[4])
+    assert parse_instruction(reworded).confidence < 1.0
+    assert parse_instruction(INSTRUCTIONS[4]).confidence == 1.0
+
+
 @pytest.mark.parametrize("task", [0, 4, 9])
 def test_every_level_has_rewrites_inside_its_band(task):
     pool = rewrite_pool(INSTRUCTIONS[task])

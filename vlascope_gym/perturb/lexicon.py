@@ -128,21 +128,88 @@ TABLE_CENTER = Concept(
         "from the centre of the table",
         "in the middle of the table",
         "at the center of the table",
+        "at the table center",
+        "from the table's center",
+        "that sits in the middle of the table",
+        "located at the center of the table",
+        "which is in the center of the table",
     ),
     ("from the middle of the work surface", "from the centre of the tabletop"),
 )
 """Task 2's source: a place, not an object, so the whole phrase is one concept."""
 
 RELATIONS: dict[str, Concept] = {
+    # Besides other prepositions, the paraphrases people write: "from" prepositions ("from
+    # the top drawer of ...") and relative clauses ("the bowl that sits next to ...").
     "between": Concept(
-        "between", ("in between", "in the space between", "midway between", "in the gap between")
+        "between",
+        (
+            "in between",
+            "in the space between",
+            "midway between",
+            "in the gap between",
+            "from between",
+            "that sits between",
+            "located between",
+            "which is between",
+            "lying between",
+            "found between",
+        ),
     ),
     "next_to": Concept(
         "next to",
-        ("beside", "adjacent to", "alongside", "right beside", "right next to", "close beside"),
+        (
+            "beside",
+            "adjacent to",
+            "alongside",
+            "right beside",
+            "right next to",
+            "close beside",
+            "from next to",
+            "from beside",
+            "that sits next to",
+            "located next to",
+            "which is beside",
+            "lying next to",
+            "found beside",
+            "by",
+        ),
     ),
-    "on": Concept("on", ("on top of", "atop", "resting on", "sitting on", "that is on")),
-    "in": Concept("in", ("inside", "within", "sitting in", "that is inside")),
+    "on": Concept(
+        "on",
+        (
+            "on top of",
+            "atop",
+            "resting on",
+            "sitting on",
+            "that is on",
+            "from on top of",
+            "off",
+            "off the top of",
+            "that sits on",
+            "located on",
+            "which is on top of",
+            "lying on",
+            "found on",
+        ),
+    ),
+    "in": Concept(
+        "in",
+        (
+            "inside",
+            "within",
+            "sitting in",
+            "that is inside",
+            "from",
+            "from inside",
+            "out of",
+            "that sits in",
+            "located in",
+            "which is in",
+            "kept in",
+            "stored in",
+        ),
+    ),
 }
 """Where the target bowl is: the relations of the source phrase."""
 

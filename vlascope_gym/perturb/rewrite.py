@@ -41,6 +41,10 @@ KINDS: tuple[str, ...] = ("synonym", "functional", "context", "polite")
 _POOL_SALT = 0x1A6E  # fixed: changing it changes every pool
 _DRAWS_PER_COMBINATION = 48
 
+RELATION_ONLY_SHARE = 0.7
+"""The share of synonym draws that reword only the source relation (and perhaps the verbs,
+the conjunction, the goal's preposition), keeping every noun."""
+
 
 @dataclass(frozen=True)
 class TaskMeaning:
@@ -267,9 +271,17 @@ def _pick(rng: np.random.Generator, options) -> str:
 
 
 def _draw_synonyms(meaning: TaskMeaning, c: _Choices, rng: np.random.Generator) -> None:
-    slots = ["pick_place", "conjunction", "relation", "goal_relation", *c.objects]
-    n = int(rng.integers(1, len(slots) + 1))
-    for slot in rng.permutation(slots)[:n]:
+    if rng.random() < RELATION_ONLY_SHARE:
+        # The commonest paraphrase in real sets: the spatial relation reworded, the nouns
+        # kept ("from the top drawer of ...", "the bowl that sits next to ..."); the verbs,
+        # the conjunction and the goal's preposition may change with it.
+        extra = [s for s in ("pick_place", "conjunction", "goal_relation") if rng.random() < 0.3]
+        chosen = ["relation", *extra]
+    else:
+        slots = ["pick_place", "conjunction", "relation", "goal_relation", *c.objects]
+        n = int(rng.integers(1, len(slots) + 1))
+        chosen = rng.permutation(slots)[:n]
+    for slot in chosen:
         if slot == "pick_place":
             if rng.random() < 0.3:
                 c.move = int(rng.integers(len(lx.MOVE.forms)))

@@ -190,6 +190,16 @@ MANIFEST_EDITS = {
     "threshold NaN": ({"ood_threshold": float("nan")}, r"ood_threshold is nan, expected a nu"),
     "threshold < 0": ({"ood_threshold": -0.5}, r"ood_threshold is -0.5, expected a number"),
     "threshold str": ({"ood_threshold": "0.5"}, r"ood_threshold is '0.5', expected a number"),
+    "type gate type": (
+        {"type_gates": {"weather": 0.5}},
+        r"type_gates names unknown shift types \['weather'\]; use some of",
+    ),
+    "type gate 1.5": (
+        {"type_gates": {"language": 1.5}},
+        r"type_gates\['language'\] must be a probability in \[0, 1\], got 1.5",
+    ),
+    "type gate NaN": ({"type_gates": {"language": float("nan")}}, r"type_gates.*got nan"),
+    "type gates list": ({"type_gates": [0.5]}, r"type_gates must be None or a mapping"),
     "aggregation": (
         {"risk/aggregation": {"kind": "ema", "ema_alpha": 0.1, "window": 10}},
         r"params.aggregation is 'cumulative', expected 'ema'",

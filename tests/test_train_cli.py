@@ -118,3 +118,25 @@ def test_bad_input(tmp_path, capsys):
         ["train", str(tmp_path / "one"), "--out", str(tmp_path / "m"), "--alpha", "0"], capsys
     )
     assert rc == 2 and "alpha must be in (0, 1)" in err
+
+
+def test_type_gates_from_the_command_line(tmp_path, capsys):
+    store = write_store(tmp_path / "store", small_rollouts())
+    out = tmp_path / "models"
+    rc, _, err = run_cli(
+        ["train", str(store), "--out", str(out), *ARGS, "--type-gate", "language=0.5"], capsys
+    )
+    assert rc == 0, err
+    assert json.loads((out / "manifest.json").read_text())["type_gates"] == {"language": 0.5}
+    assert scoring.load(out).type_gates == {"language": 0.5}
+    for bad, message in (
+        ("weather=0.5", "unknown shift types ['weather']"),
+        ("language", "pass TYPE=P"),
+        ("language=high", "pass TYPE=P"),
+        ("language=2", "must be a probability in [0, 1]"),
+    ):
+        rc, _, err = run_cli(
+            ["train", str(store), "--out", str(tmp_path / "m2"), "--type-gate", bad], capsys
+        )
+        assert rc == 2 and message in err and "Traceback" not in err, err
+        assert not (tmp_path / "m2").exists()

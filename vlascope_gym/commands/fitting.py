@@ -47,6 +47,15 @@ def add_arguments(parser: argparse.ArgumentParser, out_help: str, out_metavar: s
         "--seed", type=int, default=0, help="random_state of the PCA and LIBLINEAR (default 0)"
     )
     parser.add_argument(
+        "--type-gate",
+        action="append",
+        default=[],
+        metavar="TYPE=P",
+        help="also open the OOD gate when the predicted probability of shift TYPE exceeds "
+        "P (repeatable; e.g. language=0.5, since the paper's detector does not see "
+        "reworded instructions); default: the paper's gate alone",
+    )
+    parser.add_argument(
         "--jobs",
         type=int,
         default=min(2, os.cpu_count() or 1),
@@ -56,6 +65,26 @@ def add_arguments(parser: argparse.ArgumentParser, out_help: str, out_metavar: s
     parser.add_argument(
         "--strict", action="store_true", help="stop at the first invalid rollout file"
     )
+
+
+def parse_type_gates(items: list[str]) -> dict[str, float]:
+    """``["language=0.5", ...]`` as ``{"language": 0.5}``; an InputError names a bad item."""
+    from vlascope_gym.commands.store_checks import InputError
+    from vlascope_gym.scoring.characterizer import check_type_gates
+
+    gates: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            gates[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise InputError(f"--type-gate {item!r}: pass TYPE=P, e.g. language=0.5")
+    try:
+        return check_type_gates(gates)
+    except ValueError as e:
+        raise InputError(f"--type-gate: {e}") from None
 
 
 @dataclass
@@ -92,7 +121,11 @@ def setup(command: str, args: argparse.Namespace) -> Setup:
     from vlascope_gym.scoring.conformal import check_alpha, check_steps
     from vlascope_gym.scoring.crossfit import check_n_jobs
 
-    model = VLAScope(n_components=args.n_components, random_state=args.seed)
+    model = VLAScope(
+        n_components=args.n_components,
+        random_state=args.seed,
+        type_gates=parse_type_gates(args.type_gate) or None,
+    )
     check_n_jobs(args.jobs)
     alpha = check_alpha(args.alpha)
     steps = check_steps(args.alarm_steps or (model.k_min, 60), model.k_min)

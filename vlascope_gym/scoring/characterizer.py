@@ -10,12 +10,18 @@ logistic regressions read it:
 * the type classifier standardises ``z0`` and uses L-BFGS with 3,000 iterations,
   class-balanced; trained on OOD rollouts only.
 
-The gate admits a rollout to the risk predictor when ``d(z0) > threshold`` (0.5).
+The gate admits a rollout to the risk predictor when ``d(z0) > threshold`` (0.5), or,
+beyond the paper, when the type classifier's probability of a shift type exceeds that type's
+*type gate* (``type_gates={"language": 0.5}``). The binary classifier all but ignores the
+text half, so without a type gate a language shift never opens the gate, while the type
+classifier tells reworded instructions from LIBERO's own well (the type head, trained on
+shifted rollouts only, gives LIBERO's wording little probability of "language").
 Both are scikit-learn pipelines, so their preprocessing travels with them into ONNX.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +60,40 @@ class ConstantScaler(TransformerMixin, BaseEstimator):
     def transform(self, X):
         check_is_fitted(self, "n_features_in_")
         return validate_data(self, X, reset=False) * float(self.factor)
+
+
+def check_type_gates(type_gates) -> dict[str, float]:
+    """Validate the ``type_gates`` parameter: None, or a mapping of shift types (of
+    :data:`SHIFT_TYPES`) to probability thresholds in [0, 1]; returned as a plain dict in
+    :data:`SHIFT_TYPES` order."""
+    if type_gates is None:
+        return {}
+    if not isinstance(type_gates, Mapping):
+        raise ValueError(
+            f"type_gates must be None or a mapping of shift type to threshold, e.g. "
+            f"{{'language': 0.5}}; got {type_gates!r}"
+        )
+    unknown = [t for t in type_gates if t not in SHIFT_TYPES]
+    if unknown:
+        raise ValueError(
+            f"type_gates names unknown shift types {unknown}; use some of {list(SHIFT_TYPES)}"
+        )
+    out = {}
+    for t in SHIFT_TYPES:
+        if t not in type_gates:
+            continue
+        v = type_gates[t]
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not 0 <= v <= 1:
+            raise ValueError(f"type_gates[{t!r}] must be a probability in [0, 1], got {v!r}")
+        out[t] = float(v)
+    return out
+
+
+def gate_opens(score: float, probs, threshold: float, type_gates: Mapping[str, float]) -> bool:
+    """The gate: ``score > threshold``, or a type's probability above its type gate."""
+    if score > threshold:
+        return True
+    return any(probs[SHIFT_TYPES.index(t)] > v for t, v in type_gates.items())
 
 
 def check_z0_parts(parts) -> tuple[str, ...]:
@@ -137,7 +177,8 @@ class Characterization:
         type: the predicted shift type (argmax of ``type_probs``), always one of
             :data:`SHIFT_TYPES`, also when the gate is closed.
         type_probs: probability of each shift type, in :data:`SHIFT_TYPES` order.
-        gate: ``score > threshold``: whether the risk predictor is enabled.
+        gate: whether the risk predictor is enabled: ``score > threshold``, or a type's
+            probability above its type gate (:func:`gate_opens`).
     """
 
     score: float
@@ -146,13 +187,19 @@ class Characterization:
     gate: bool
 
     @classmethod
-    def from_outputs(cls, score: float, probs: np.ndarray, threshold: float) -> Characterization:
+    def from_outputs(
+        cls,
+        score: float,
+        probs: np.ndarray,
+        threshold: float,
+        type_gates: Mapping[str, float] | None = None,
+    ) -> Characterization:
         probs = np.asarray(probs, dtype=np.float64)
         return cls(
             score=float(score),
             type=SHIFT_TYPES[int(np.argmax(probs))],
             type_probs={t: float(p) for t, p in zip(SHIFT_TYPES, probs, strict=True)},
-            gate=bool(score > threshold),
+            gate=gate_opens(float(score), probs, threshold, type_gates or {}),
         )
 
     def to_dict(self) -> dict:

@@ -62,6 +62,7 @@ SHARED_PARAMS = (
     "text_weight",
     "ood_inputs",
     "ood_threshold",
+    "type_gates",
     "random_state",
 )
 """Parameters that variants fitted together must share (they define Module 1 and the

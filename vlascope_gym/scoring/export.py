@@ -36,7 +36,7 @@ from skl2onnx.operator_converters.scaler_op import convert_sklearn_scaler
 from skl2onnx.shape_calculators.scaler import calculate_sklearn_scaler_output_shapes
 
 from vlascope_gym.atomic import check_target, replace_directory
-from vlascope_gym.scoring.characterizer import ConstantScaler
+from vlascope_gym.scoring.characterizer import ConstantScaler, check_type_gates
 from vlascope_gym.scoring.scaler import FastStandardScaler
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
@@ -184,6 +184,7 @@ def build_manifest(
         },
         "shift_types": list(SHIFT_TYPES),
         "ood_threshold": float(model.ood_threshold),
+        "type_gates": check_type_gates(model.type_gates),
         "z0_layout": ["mean image tokens (d_model)", "mean text tokens (d_model)"],
         "risk_input_layout": layout.input_names(),
         "risk": params.config(),

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from vlascope_gym.scoring.aggregation import check_aggregation
 from vlascope_gym.scoring.bounds import TrainingRanges
+from vlascope_gym.scoring.characterizer import check_type_gates
 from vlascope_gym.scoring.conformal import alarm_problems
 from vlascope_gym.scoring.export import BUNDLE_FILES, FORMAT, FORMAT_VERSION, MANIFEST
 from vlascope_gym.scoring.features import N_ACTION_FEATURES
@@ -108,6 +109,13 @@ def validate_manifest(manifest) -> None:
     k_min = _int(manifest["k_min"], "k_min", 2, MAX_K_MIN)
     dims = _check_dimensions(manifest)
     _number(manifest["ood_threshold"], "ood_threshold", 0.0, 1.0)
+    if "type_gates" in manifest:
+        try:
+            gates = check_type_gates(manifest["type_gates"])
+        except ValueError as e:
+            raise BundleError(f"{MANIFEST}: {e}") from None
+        if gates != manifest["type_gates"]:
+            _fail("type_gates", manifest["type_gates"], "shift types in SHIFT_TYPES order")
     _check_risk(manifest, k_min, dims)
     _check_files(manifest)
     for key in ("params", "training_summary", "metadata", "graphs"):
@@ -198,6 +206,7 @@ def _check_restated(manifest: dict, k_min: int) -> None:
     for key, value in (
         ("k_min", k_min),
         ("ood_threshold", manifest["ood_threshold"]),
+        ("type_gates", manifest.get("type_gates") or None),
         ("aggregation", agg["kind"]),
         ("ema_alpha", agg["ema_alpha"]),
         ("window", agg["window"]),

@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 from vlascope_gym.scoring.aggregation import Aggregation
 from vlascope_gym.scoring.characterizer import (
     Characterization,
+    check_type_gates,
     check_z0,
     check_z0_batch,
     check_z0_parts,
@@ -116,6 +117,10 @@ class VLAScope(BaseEstimator):
         text_weight: factor on the standardised text half of ``z0`` in the binary classifier.
         ood_inputs: the halves of ``z0`` the characterizer reads, ``("image", "text")`` or one.
         ood_threshold: the gate ``d(z0) > ood_threshold``.
+        type_gates: beyond the paper, shift types whose predicted probability also opens
+            the gate above a threshold, e.g. ``{"language": 0.5}`` (the binary classifier
+            weights the text by ``text_weight``, so a language shift never passes
+            ``d(z0)``); None (the paper) or ``{}``: ``d(z0)`` alone.
         random_state: seed of the randomized PCA and of LIBLINEAR.
         verbose: show progress bars while fitting.
 
@@ -158,6 +163,7 @@ class VLAScope(BaseEstimator):
         text_weight: float = 0.005,
         ood_inputs: tuple[str, ...] = ("image", "text"),
         ood_threshold: float = 0.5,
+        type_gates: dict[str, float] | None = None,
         random_state: int | None = 0,
         verbose: bool = False,
     ) -> None:
@@ -180,6 +186,7 @@ class VLAScope(BaseEstimator):
         self.text_weight = text_weight
         self.ood_inputs = ood_inputs
         self.ood_threshold = ood_threshold
+        self.type_gates = type_gates
         self.random_state = random_state
         self.verbose = verbose
         self._check_params()
@@ -213,6 +220,7 @@ class VLAScope(BaseEstimator):
             )
         if not 0.0 <= float(self.ood_threshold) <= 1.0:
             raise ValueError(f"ood_threshold must be in [0, 1], got {self.ood_threshold!r}")
+        check_type_gates(self.type_gates)
 
     @property
     def _aggregation(self) -> Aggregation:
@@ -560,7 +568,10 @@ class VLAScope(BaseEstimator):
         self._check_fitted()
         Z = check_z0(z0, self.z0_dim_, self.training_ranges_)[None]
         return Characterization.from_outputs(
-            self.predict_ood(Z)[0], self.predict_type_proba(Z)[0], float(self.ood_threshold)
+            self.predict_ood(Z)[0],
+            self.predict_type_proba(Z)[0],
+            float(self.ood_threshold),
+            check_type_gates(self.type_gates),
         )
 
     def session(self, ood_type: str | None) -> RiskSession:

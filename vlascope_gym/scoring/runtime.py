@@ -240,6 +240,8 @@ class Scorer:
         risk_width = dims["risk_input"]
         self.k_min = self.manifest["k_min"]
         self.ood_threshold = float(self.manifest["ood_threshold"])
+        # Bundles written before type gates have none: d(z0) alone, as they were fitted.
+        self.type_gates = dict(self.manifest.get("type_gates", {}))
         self.training_ranges = TrainingRanges.from_dict(self.manifest["training_ranges"])
         self._binary = _load_graph(self.path, OOD_BINARY, self.z0_dim, ())
         self._types = _load_graph(self.path, OOD_TYPE, self.z0_dim, (len(SHIFT_TYPES),))
@@ -292,7 +294,10 @@ class Scorer:
         """Module 1 on one rollout's ``z0``: ``.score``, ``.type``, ``.type_probs``, ``.gate``."""
         Z = check_z0(z0, self.z0_dim, self.training_ranges)[None]
         return Characterization.from_outputs(
-            self.predict_ood(Z)[0], self.predict_type_proba(Z)[0], self.ood_threshold
+            self.predict_ood(Z)[0],
+            self.predict_type_proba(Z)[0],
+            self.ood_threshold,
+            self.type_gates,
         )
 
     def session(self, ood_type: str | None) -> RiskSession:

@@ -8,7 +8,8 @@ metric, also at steps or progress fractions not asked for in advance, is compute
 
 Metric definitions (the paper's, with the choices it leaves open):
 
-* OOD detection on every held-out rollout, ``d(z0) > ood_threshold``; type accuracy and
+* OOD detection on every held-out rollout: the gate, ``d(z0) > ood_threshold`` or a type
+  gate (``VLAScope(type_gates=...)``); type accuracy and
   macro-F1 on the OOD ones, independent of the gate.
 * Risk at step ``k``: OOD rollouts still active (``T > k``), ``p_k >= 0.5``.
 * Progress ``f``: each OOD rollout at ``floor(f (T - 1))``; a rollout for which that step is
@@ -29,6 +30,7 @@ import numpy as np
 from sklearn.metrics import mean_absolute_error
 
 from vlascope_gym.scoring import metrics
+from vlascope_gym.scoring.characterizer import check_type_gates, gate_opens
 from vlascope_gym.scoring.crossfit import (
     DEFAULT_MEMORY_BUDGET,
     FoldFit,
@@ -259,6 +261,7 @@ def _predictions(prep: PreparedRollouts, fits: list[FoldFit]) -> list[RolloutPre
     out: list[RolloutPrediction | None] = [None] * len(prep)
     for fit in fits:
         threshold = fit.model.ood_threshold
+        type_gates = check_type_gates(fit.model.type_gates)
         for j, i in enumerate(fit.test):
             score = float(fit.ood_scores[j])
             out[i] = RolloutPrediction(
@@ -269,7 +272,7 @@ def _predictions(prep: PreparedRollouts, fits: list[FoldFit]) -> list[RolloutPre
                 success=bool(prep.success[i]),
                 T=int(prep.lengths[i]),
                 ood_score=score,
-                gate=bool(score > threshold),
+                gate=gate_opens(score, fit.type_probs[j], threshold, type_gates),
                 predicted_type=SHIFT_TYPES[int(np.argmax(fit.type_probs[j]))],
                 type_probs=fit.type_probs[j],
                 risks=fit.risks[j],

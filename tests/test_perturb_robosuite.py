@@ -7,6 +7,7 @@ restore is what brings the defaults back) with a Dict observation.
 
 from __future__ import annotations
 
+import gc
 import json
 import pickle
 
@@ -63,6 +64,20 @@ def _patched(env) -> bool:
 def _arm_qpos(env) -> np.ndarray:
     sim = env.unwrapped.sim
     return sim.data.qpos[[sim.model.get_joint_qpos_addr(j) for j in arm_joints(sim)]].copy()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_collection_while_rendering():
+    """robosuite's render context frees its GL objects in its ``__del__`` without making its
+    own context current: an env another test dropped without closing, collected while one
+    of these envs' contexts is current, deletes that context's buffers and textures by id,
+    and its frames come out as garbage (seen under pytest-xdist; `gc.collect()` after
+    dropping an unclosed Lift turned a Stack env's next frame 205 grey levels away). So the
+    garbage goes first, and no collection runs while these envs render."""
+    gc.collect()
+    gc.disable()
+    yield
+    gc.enable()
 
 
 @pytest.fixture(scope="module")

@@ -200,6 +200,10 @@ MANIFEST_EDITS = {
     ),
     "type gate NaN": ({"type_gates": {"language": float("nan")}}, r"type_gates.*got nan"),
     "type gates list": ({"type_gates": [0.5]}, r"type_gates must be None or a mapping"),
+    "type gates restated": (
+        {"type_gates": {"language": 0.5}, "params/type_gates": None},
+        r"params.type_gates is None, expected \{'language': 0.5\}",
+    ),
     "aggregation": (
         {"risk/aggregation": {"kind": "ema", "ema_alpha": 0.1, "window": 10}},
         r"params.aggregation is 'cumulative', expected 'ema'",

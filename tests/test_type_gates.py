@@ -67,3 +67,10 @@ def test_cross_validation_gates_with_the_type_gates(rollouts):
     for p in report.predictions:
         camera = p.type_probs[SHIFT_TYPES.index("camera")]
         assert p.gate == (p.ood_score > 0.5 or camera > 0.0)
+
+
+def test_an_empty_or_unordered_type_gates_bundle_loads(rollouts, tmp_path):
+    for i, gates in enumerate(({}, {"robot": 0.9, "language": 0.5})):
+        model = scoring.VLAScope(n_components=4, type_gates=gates).fit(rollouts)
+        bundle = scoring.load(model.export(tmp_path / f"b{i}"))
+        assert bundle.type_gates == check_type_gates(gates)

@@ -13,9 +13,11 @@ logistic regressions read it:
 The gate admits a rollout to the risk predictor when ``d(z0) > threshold`` (0.5), or,
 beyond the paper, when the type classifier's probability of a shift type exceeds that type's
 *type gate* (``type_gates={"language": 0.5}``). The binary classifier all but ignores the
-text half, so without a type gate a language shift never opens the gate, while the type
-classifier tells reworded instructions from LIBERO's own well (the type head, trained on
-shifted rollouts only, gives LIBERO's wording little probability of "language").
+text half, so without a type gate a language shift never opens the gate. The type
+classifier has seen only its training tasks' instructions, though, so a new task's own
+wording can look reworded to it: a type gate's in-distribution false positives are to be
+measured on held-out tasks (on the 1,000-rollout scripted benchmark, a language gate at 0.5
+admitted 92 % of language shifts and 29 % of in-distribution rollouts).
 Both are scikit-learn pipelines, so their preprocessing travels with them into ONNX.
 """
 

@@ -206,13 +206,20 @@ def _check_restated(manifest: dict, k_min: int) -> None:
     for key, value in (
         ("k_min", k_min),
         ("ood_threshold", manifest["ood_threshold"]),
-        ("type_gates", manifest.get("type_gates") or None),
         ("aggregation", agg["kind"]),
         ("ema_alpha", agg["ema_alpha"]),
         ("window", agg["window"]),
     ):
         if key in params and params[key] != value:
             _fail(f"params.{key}", params[key], f"{value!r}, as the manifest states elsewhere")
+    if "type_gates" in params:  # None, {} and an unordered dict all state the same gates
+        gates = manifest.get("type_gates", {})
+        try:
+            same = check_type_gates(params["type_gates"]) == gates
+        except ValueError:
+            same = False
+        if not same:
+            _fail("params.type_gates", params["type_gates"], f"{gates!r}, as 'type_gates' states")
 
 
 def _longest_training_rollout(manifest: dict) -> int | None:

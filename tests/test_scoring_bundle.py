@@ -82,8 +82,24 @@ def test_bundle_holds_no_pickle(bundle):
         assert not path.read_bytes().startswith(b"\x80")  # a pickle stream's first byte
 
 
-def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(bundle, model, held_out):
-    scorer = load(bundle)
+@pytest.fixture(scope="module")
+def proba_model(rollouts):
+    return VLAScope(n_components=6, type_encoding="proba").fit(
+        [r for r in rollouts if r.task_id != 2]
+    )
+
+
+@pytest.fixture(scope="module")
+def proba_bundle(proba_model, tmp_path_factory):
+    return proba_model.export(tmp_path_factory.mktemp("bundle") / "proba")
+
+
+@pytest.mark.parametrize("encoding", ["onehot", "proba"])
+def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(encoding, request, held_out):
+    prefix = "" if encoding == "onehot" else "proba_"
+    model = request.getfixturevalue(prefix + "model")
+    scorer = load(request.getfixturevalue(prefix + "bundle"))
+    assert scorer.risk_params.layout.type_encoding == encoding
     assert (scorer.k_min, scorer.d_h, scorer.d_model) == (10, 32, 16)
     checked = 0
     for r in held_out:
@@ -95,20 +111,24 @@ def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(bundle, model, held
         )
         if not r.is_ood or r.T <= 10:
             continue
-        session = scorer.session(theirs.type)
+        session = scorer.session(theirs.type, type_probs=theirs.type_probs)
         steps = zip(r.commands, r.representations, strict=True)
         streamed = np.array([session.update(c, h) for c, h in steps])[9:]
         features = model.risk_params_.features
+        row = features.layout.type_row(theirs.type, theirs.type_probs)
+        if encoding == "onehot":
+            assert row.tolist() == [float(t == theirs.type) for t in SHIFT_TYPES]
+        else:
+            assert 0 < row.max() < 1 and abs(row.sum() - 1) < 1e-9
         raw = np.stack(
-            [
-                features.raw_row(SHIFT_TYPES.index(theirs.type), r.commands[:k], r.representations)
-                for k in range(10, r.T + 1)
-            ]
+            [features.raw_row(row, r.commands[:k], r.representations) for k in range(10, r.T + 1)]
         )
         sklearn = model.risk_pipeline_.predict_proba(raw)[:, 1]
         graph = scorer.risk_from_features(raw)
         np.testing.assert_allclose(streamed, sklearn, rtol=0, atol=1e-9)
         np.testing.assert_allclose(graph, sklearn, rtol=0, atol=1e-9)
+        whole = model.predict_risk(r)[9:-1]  # the characterizer's outputs by default
+        np.testing.assert_allclose(whole, sklearn[:-1], rtol=0, atol=1e-9)
         checked += 1
     assert checked >= 10
 

@@ -90,8 +90,8 @@ def test_a_scorer_of_ones_own_drives_the_monitor(rollouts, scorer):
         def characterize(self, z0):
             return self.inner.characterize(z0)
 
-        def session(self, ood_type):
-            return self.inner.session(ood_type)
+        def session(self, ood_type, type_probs=None):
+            return self.inner.session(ood_type, type_probs)
 
     r = ood_rollout(rollouts, scorer)
     env = RiskMonitorWrapper(gym.make("Pendulum-v1"), scorer=Proxy(scorer))

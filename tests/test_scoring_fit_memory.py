@@ -18,7 +18,6 @@ from vlascope_gym.scoring.risk import HEAD_DIM, fit_risk_classifier, pca_prefixe
 from vlascope_gym.scoring.rollout import Rollout
 from vlascope_gym.scoring.scaler import CHUNK_ROWS, FastStandardScaler
 from vlascope_gym.scoring.synthetic import make_synthetic_rollouts
-from vlascope_gym.taxonomy import SHIFT_TYPES
 
 # d_h = 600 > 500: scikit-learn's PCA takes its randomized solver, as at the paper's scale
 SET = dict(n_tasks=3, n_id=3, n_ood=3, d_model=16, d_h=600, budget=40, seed=1)
@@ -70,7 +69,7 @@ def test_characterizer_and_risk_classifier_equal_fits_on_float64_copies(rollouts
     X, y, w = [], [], []
     for r in rollouts:
         if r.is_ood and r.T > 10:
-            t = SHIFT_TYPES.index(model.training_types_[r.rollout_id])
+            t = features.layout.type_row(model.training_types_[r.rollout_id])
             Xi = features.prefix_features(
                 t, action_feature_prefixes(r.commands), r.representations
             )[:-1]

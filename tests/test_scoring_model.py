@@ -118,7 +118,7 @@ def test_fitted_components_follow_the_paper(train, model):
     for r in train:
         if r.is_ood and r.T > 10:
             risks_x = model.risk_params_.features.prefix_features(
-                SHIFT_TYPES.index(model.training_types_[r.rollout_id]),
+                model.risk_params_.layout.type_row(model.training_types_[r.rollout_id]),
                 np.vstack(
                     [
                         np.full(14, np.nan),

@@ -61,8 +61,10 @@ class MethodScorer:
             )
         self.model = model
 
-    def session(self, *, instruction: str | None = None, ood_type: str | None = None):
-        return _MethodSession(self.model.session(ood_type))
+    def session(
+        self, *, instruction: str | None = None, ood_type: str | None = None, type_probs=None
+    ):
+        return _MethodSession(self.model.session(ood_type, type_probs=type_probs))
 
 
 class _MethodSession:

@@ -16,6 +16,13 @@ baselines on the same folds and adds the paper's Table risk_baselines (ROC-AUC a
 and 60, mean ± std over seeds, and streaming latency, which differs between reruns) and a
 line per baseline in the ROC-AUC plot.
 
+Beyond the paper (unless ``--no-selection``): the selection grid (PCA sizes x the one-hot or
+probability type input) on the same folds, the predictor chosen by a nested inner
+leave-one-task-out with a cross-fitted Platt recalibration, its early abort at conformal
+alpha 0.05 / 0.1 / 0.2 and its calibration error, paired bootstrap intervals, and
+``report.json["headline"]`` (``--id-fpr`` adds the in-distribution false-positive rate
+that ``benchmarks/id_false_positives.py --json`` measured on fresh seeds).
+
 Example:
     vlascope evaluate rollouts/ --out report/
     vlascope evaluate rollouts/ --out report/ --baselines all --baseline-epochs 50
@@ -46,7 +53,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="Markdown to put at the top of report.md (e.g. how the data was collected)",
     )
+    parser.add_argument(
+        "--no-selection",
+        action="store_true",
+        help="skip the selection grid and the nested selection (the paper's tables only)",
+    )
+    parser.add_argument(
+        "--id-fpr",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="JSON written by benchmarks/id_false_positives.py --json: its 'fpr' becomes "
+        "the headline's id_fpr_fresh_seeds",
+    )
     baseline_options.add_arguments(parser)
+
+
+def read_id_fpr(path: Path | None) -> float | None:
+    """The ``fpr`` of a ``benchmarks/id_false_positives.py --json`` file, checked."""
+    from vlascope_gym.commands.store_checks import InputError
+
+    if path is None:
+        return None
+    try:
+        value = json.loads(path.read_text()).get("fpr")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
+        raise InputError(f"--id-fpr {path}: not a readable JSON object ({err})") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise InputError(f"--id-fpr {path}: 'fpr' must be a rate in [0, 1], got {value!r}")
+    return float(value)
 
 
 def holds_report(path: Path) -> bool:
@@ -92,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     from vlascope_gym.baselines import harness
     from vlascope_gym.baselines.cosine_nn import cosine_nn_loto
     from vlascope_gym.commands.store_checks import InputError
-    from vlascope_gym.report import evaluation, tables
+    from vlascope_gym.report import beyond, evaluation, tables
 
     try:
         s = fitting.setup("evaluate", args)
@@ -100,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--memory-budget-mb must be >= 1, got {args.memory_budget_mb}")
         header = args.header.read_text() if args.header is not None else ""
         baselines = baseline_options.check_arguments(args)
+        id_fpr = read_id_fpr(args.id_fpr)
         check_target(args.out, holds_report, "report")  # before hours of work, not after
     except (InputError, ValueError, OSError) as err:
         return fitting.fail("evaluate", str(err))
@@ -114,10 +150,18 @@ def run(args: argparse.Namespace) -> int:
             memory_budget=args.memory_budget_mb << 20,
             n_jobs=args.jobs,
             ood_baselines={"cosine_nn": cosine_nn_loto},
+            select=not args.no_selection,
         )
+        done = ()
         if baselines is not None:
             report = harness.run(ds, baselines, ev.results, ev.timing, method_template=s.model)
-            evaluation.add_baselines(ev.results, report.results.values())
+            done = tuple(report.results.values())
+            evaluation.add_baselines(ev.results, done)
+        ev.results["data"] = {"n_rollouts": len(ds)}
+        agent = ds.manifest.agent.get("name") or "unknown"
+        head, intervals = beyond.headline(ev, done, agent=agent, id_fpr_fresh_seeds=id_fpr)
+        ev.results["headline"] = head
+        ev.results.setdefault("beyond", {})["intervals"] = intervals
         return ev
 
     try:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vlascope_gym.report import beyond
 from vlascope_gym.scoring.conformal import (
     alarm_scores,
     calibrate_alarm,
@@ -148,12 +149,15 @@ class Evaluation:
         method: the method's cross-validation report (its predictions feed the plots).
         reports: every fitted variant's report, by variant name.
         timing: seconds per stage (not deterministic, kept out of ``results``).
+        selected: the pooled held-out report of the predictor chosen by the nested
+            selection, recalibrated (None without selection).
     """
 
     results: dict
     method: CVReport
     reports: dict[str, CVReport]
     timing: dict
+    selected: CVReport | None = None
 
 
 def fitted_variants(model: VLAScope) -> dict[str, VLAScope]:
@@ -179,6 +183,7 @@ def run_evaluation(
     memory_budget: int | None = None,
     n_jobs: int = 1,
     ood_baselines: Mapping[str, Callable[[np.ndarray, np.ndarray, np.ndarray], dict]] | None = None,
+    select: bool = True,
 ) -> Evaluation:
     """Cross-validate the method and its variants on ``rollouts`` and tabulate the results.
 
@@ -194,12 +199,23 @@ def run_evaluation(
             returns the detector's leave-one-task-out entry (``roc_auc``, ``n``, ...) for
             ``results["ood"][name]`` (``vlascope evaluate`` passes
             :func:`vlascope_gym.baselines.cosine_nn.cosine_nn_loto` as ``"cosine_nn"``).
+        select: beyond the paper, also cross-validate the selection grid around ``model``
+            (PCA sizes x type encodings, :mod:`vlascope_gym.report.beyond`), evaluate the
+            nested inner leave-one-task-out selection with a cross-fitted Platt
+            recalibration, early abort and calibration error (``results["beyond"]``).
     """
     model = VLAScope() if model is None else model
     alarm_steps = tuple(alarm_steps or (model.k_min, 60))
     timing: dict = {}
     start = time.perf_counter()
     variants = fitted_variants(model)
+    grid, same_as = (beyond.grid_variants(model) if select else {}), {}
+    for name, candidate in grid.items():
+        params = candidate.get_params()
+        twin = next((n for n, v in variants.items() if v.get_params() == params), None)
+        if twin is None:
+            variants[name] = candidate
+        same_as[name] = twin or name
     prep = prepare_variants(rollouts, variants, progress=progress)
     timing["read"] = time.perf_counter() - start
     kw = {} if memory_budget is None else {"memory_budget": memory_budget}
@@ -221,6 +237,20 @@ def run_evaluation(
         detectors[name] = detect(prep.z0, prep.tasks, prep.categories)
         timing[f"{name}_baseline"] = time.perf_counter() - t
     method = reports[METHOD]
+    selected = None
+    if select:
+        t = time.perf_counter()
+        outer = {**{n: reports[same_as[n]] for n in grid}, METHOD: method}
+        section, selected = beyond.beyond_section(
+            rollouts,
+            METHOD,
+            outer,
+            grid,
+            alarm_steps=alarm_steps,
+            n_jobs=n_jobs,
+            progress=progress,
+        )
+        timing["nested_selection"] = time.perf_counter() - t
     results = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -244,9 +274,11 @@ def run_evaluation(
         "curves": curves(method),
         "baselines": [],
     }
+    if select:
+        results["beyond"] = {**section, "same_as": {n: same_as[n] for n in grid}}
     timing["total"] = time.perf_counter() - start
     timing["folds"] = {name: r.folds for name, r in reports.items()}
-    return Evaluation(results, method, reports, timing)
+    return Evaluation(results, method, reports, timing, selected)
 
 
 # -- sections ----------------------------------------------------------------------------

@@ -271,6 +271,97 @@ def baseline_table(r: dict) -> str:
     return _table(header, rows) + "\n\n" + note
 
 
+def _ci(entry: dict | None) -> str:
+    if not entry or entry.get("roc_auc") is None:
+        return DASH
+    lo_hi = entry.get("ci95")
+    text = auc(entry["roc_auc"])
+    return text if lo_hi is None else f"{text} [{lo_hi[0]:.3f}, {lo_hi[1]:.3f}]"
+
+
+def headline_text(r: dict) -> str:
+    """The headline: every scorer's held-out ROC-AUC at 10 / 30 / 60 with paired bootstrap
+    intervals, then early abort, calibration and the gate."""
+    h, iv = r["headline"], r["beyond"]["intervals"]
+    steps = [str(k) for k in iv["steps"]]
+    rows = []
+    for name, by_step in iv["scorers"].items():
+        label = f"**{name}**" if name == h["best"] else name
+        diff = [by_step[k].get("minus_reference_ci95") for k in steps]
+        rows.append(
+            [label]
+            + [_ci(by_step[k]) for k in steps]
+            + ["; ".join(DASH if d is None else f"[{d[0]:+.3f}, {d[1]:+.3f}]" for d in diff)]
+        )
+    table = _table(
+        ["Scorer"] + [f"ROC-AUC @{k} [95 % CI]" for k in steps] + ["minus vla-scope @10; @30; @60"],
+        rows,
+    )
+    abort = h["early_abort"]
+    abort_rows = [
+        [a, pct(v["failed_steps_saved"]), pct(v["false_alarm_rate"]), pct(v["recall"])]
+        for a, v in abort.items()
+    ]
+    abort_table = _table(
+        ["alpha", "Failed rollouts' steps saved (%)", "False alarms (%)", "Recall (%)"],
+        abort_rows,
+    )
+    tpr = ", ".join(f"{t} {pct(v)} %" for t, v in h["ood_tpr_by_type"].items())
+    fresh = h["id_fpr_fresh_seeds"]
+    return (
+        f"{h['rollouts']} rollouts of the `{h['agent']}` agent. Risk ROC-AUC on the held-out "
+        f"tasks' shifted rollouts, paired bootstrap 95 % intervals over rollouts "
+        f"({iv['n_boot']} resamples shared by every scorer; a baseline's from its first "
+        f"seed); the last column is the interval of each scorer's AUC minus VLA-Scope's. "
+        f"Best (mean over the steps): **{h['best']}**.\n\n"
+        + table
+        + f'\n\nEarly abort (`on_alarm="truncate"`) with the '
+        f"{iv['early_abort_scorer']} predictor, each held-out task's conformal threshold "
+        "calibrated on the other tasks' successes:\n\n"
+        + abort_table
+        + f"\n\nCalibration (ECE, 10 bins): step 30 {auc(h['ece'].get('30'))}, step 60 "
+        f"{auc(h['ece'].get('60'))}. OOD ROC-AUC {auc(h['ood_auc'])}, type accuracy "
+        f"{pct(h['type_accuracy'])} %; gate TPR by type: {tpr}; in-distribution FPR on "
+        f"fresh seeds: {DASH if fresh is None else pct(fresh) + ' %'}."
+    )
+
+
+def selection_text(r: dict) -> str:
+    """The selection grid's held-out AUCs, each task's choice, and calibration."""
+    b = r["beyond"]
+    steps = [str(k) for k in b["selection_steps"]]
+    rows = [[n] + [auc(d.get(k)) for k in steps] for n, d in b["candidates"].items()]
+    if "selected" in b:
+        rows.append(["**selected (nested)**"] + [auc(b["selected"].get(k)) for k in steps])
+    text = _table(["Candidate"] + [f"ROC-AUC @{k}" for k in steps], rows)
+    if "note" in b:
+        return text + "\n\n" + b["note"] + "."
+    choices = ", ".join(f"task {t}: {c}" for t, c in b["choices"].items())
+    cal = b["calibration"]
+    text += (
+        "\n\nCandidates: the PCA size of the representation and the type input (`onehot`: "
+        "the paper's predicted type; `proba`: the type classifier's probabilities), all "
+        "else the method's. For each held-out task the candidate with the best mean inner "
+        "leave-one-task-out ROC-AUC over the other tasks at these steps is chosen and its "
+        f"outer predictions reported: {choices}.\n\n"
+        "Platt recalibration, cross-fitted (each task's risks through the fit on the other "
+        "tasks' held-out risks): ECE "
+        + ", ".join(
+            f"step {k} {auc(cal['before'][k]['ece'])} -> {auc(cal['after'][k]['ece'])}"
+            for k in cal["before"]
+        )
+        + "; ROC-AUC after "
+        + ", ".join(f"@{k} {auc(v)}" for k, v in cal["auc_after"].items())
+        + (
+            ": adopted (no step's ROC-AUC drops), the headline's selected risks are recalibrated."
+            if b["recalibration"]["adopted"]
+            else ": not adopted (pooling tasks recalibrated differently lowers a step's "
+            "ROC-AUC), the headline's selected risks are the raw ones."
+        )
+    )
+    return text
+
+
 def to_markdown(r: dict, figures: Mapping[str, str], header: str = "") -> str:
     """The whole report: ``header`` (free text, e.g. how it was made), the seven table
     groups, baselines when present, and the figures (``figures``: key -> file name)."""
@@ -307,6 +398,12 @@ def to_markdown(r: dict, figures: Mapping[str, str], header: str = "") -> str:
     ]
     if r.get("baselines"):
         sections.append(("Failure-risk baselines", baseline_table(r)))
+    if r.get("beyond"):
+        sections.append(
+            ("8. Beyond the paper: a selected, recalibrated predictor", selection_text(r))
+        )
+    if r.get("headline"):
+        sections.insert(0, ("Headline", headline_text(r)))
     for title, body in sections:
         parts.append(f"## {title}\n\n{body}")
     figs = [

@@ -3,7 +3,9 @@
 :class:`ScorerLike` is what ``RiskMonitorWrapper`` (and the baselines' ``MethodScorer``)
 rely on; :class:`~vlascope_gym.scoring.Scorer` (a loaded bundle) and a fitted
 :class:`~vlascope_gym.scoring.VLAScope` both follow it, and so can a scorer of one's own.
-:class:`SessionLike` is the streaming session ``scorer.session(ood_type)`` returns:
+:class:`SessionLike` is the streaming session ``scorer.session(ood_type, type_probs)``
+returns (``type_probs``: the characterization's ``{type: p}``, which the monitor always
+passes and a scorer may ignore):
 :meth:`check` validates a step without changing anything, :meth:`commit` adds it, and
 ``update`` is the two at once.
 
@@ -61,7 +63,7 @@ class ScorerLike(Protocol):
 
     def characterize(self, z0: Any) -> Characterization: ...
 
-    def session(self, ood_type: str | None) -> SessionLike: ...
+    def session(self, ood_type: str | None, type_probs: Any = None) -> SessionLike: ...
 
 
 def as_scorer(scorer: Any, who: str = "RiskMonitorWrapper") -> ScorerLike:

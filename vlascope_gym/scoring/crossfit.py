@@ -426,8 +426,8 @@ def _risk_job(j: int) -> _RiskFit:
         r = np.full(T, np.nan)
         if T > k_min:
             P = projected[int(i)] if features.layout.use_representation else None
-            type_index = int(np.argmax(fold.probs[jj]))
-            X = features.from_projected_steps(type_index, prep.actions[i], P)
+            type_row = features.layout.type_rows(fold.probs[jj : jj + 1])[0]
+            X = features.from_projected_steps(type_row, prep.actions[i], P)
             r[k_min - 1 : T - 1] = model.predict_risk_features(X)[:-1]
         risks.append(r)
     return _RiskFit(

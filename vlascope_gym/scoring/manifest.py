@@ -21,7 +21,7 @@ from vlascope_gym.scoring.characterizer import check_type_gates
 from vlascope_gym.scoring.conformal import alarm_problems
 from vlascope_gym.scoring.export import BUNDLE_FILES, FORMAT, FORMAT_VERSION, MANIFEST
 from vlascope_gym.scoring.features import N_ACTION_FEATURES
-from vlascope_gym.scoring.risk import HEAD_DIM
+from vlascope_gym.scoring.risk import HEAD_DIM, TYPE_ENCODINGS
 from vlascope_gym.taxonomy import SHIFT_TYPES
 
 MAX_MANIFEST_BYTES = 1 << 20  # a real manifest is a few kB
@@ -166,6 +166,10 @@ def _check_risk(manifest: dict, k_min: int, dims: dict) -> None:
     except (ValueError, TypeError) as err:
         raise BundleError(f"{MANIFEST}: risk.aggregation: {err}") from None
     use_type = _bool(risk.get("use_type"), "risk.use_type")
+    # Absent in bundles written before the option: they read the one-hot type.
+    encoding = risk.get("type_encoding", "onehot")
+    if encoding not in TYPE_ENCODINGS:
+        _fail("risk.type_encoding", encoding, f"one of {list(TYPE_ENCODINGS)}")
     use_rep = _bool(risk.get("use_representation"), "risk.use_representation")
     cols = risk.get("action_columns")
     if (
@@ -209,6 +213,7 @@ def _check_restated(manifest: dict, k_min: int) -> None:
         ("aggregation", agg["kind"]),
         ("ema_alpha", agg["ema_alpha"]),
         ("window", agg["window"]),
+        ("type_encoding", manifest["risk"].get("type_encoding", "onehot")),
     ):
         if key in params and params[key] != value:
             _fail(f"params.{key}", params[key], f"{value!r}, as the manifest states elsewhere")

@@ -78,3 +78,67 @@ def type_report(true: list[str], pred: list[str], types: tuple[str, ...]) -> dic
         ),
         "per_type": per_type,
     }
+
+
+def paired_bootstrap_auc(
+    y: np.ndarray, scores: dict[str, np.ndarray], *, n_boot: int = 2000, seed: int = 0
+) -> dict[str, tuple[float, float] | None]:
+    """Percentile 95 % intervals of each scorer's ROC-AUC from one shared resampling.
+
+    The same ``n_boot`` resamples of the rollouts (with replacement, seeded by ``seed``)
+    serve every scorer, so the intervals are paired: a difference between two scorers
+    is judged on the same draws (see :func:`paired_bootstrap_difference`). Resamples
+    with a single class are redrawn. None for a scorer with non-finite scores or when
+    ``y`` has one class.
+    """
+    y = np.asarray(y).astype(np.int64)
+    draws = _bootstrap_indices(y, n_boot, seed)
+    out: dict[str, tuple[float, float] | None] = {}
+    for name, s in scores.items():
+        s = np.asarray(s, dtype=np.float64)
+        if draws is None or len(s) != len(y) or not np.isfinite(s).all():
+            out[name] = None
+            continue
+        aucs = _auc_rows(y[draws], s[draws])
+        out[name] = (float(np.percentile(aucs, 2.5)), float(np.percentile(aucs, 97.5)))
+    return out
+
+
+def paired_bootstrap_difference(
+    y: np.ndarray, a: np.ndarray, b: np.ndarray, *, n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float] | None:
+    """95 % interval of ``AUC(a) - AUC(b)`` over the same resamples of the rollouts."""
+    y = np.asarray(y).astype(np.int64)
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    draws = _bootstrap_indices(y, n_boot, seed)
+    if draws is None or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return None
+    diffs = _auc_rows(y[draws], a[draws]) - _auc_rows(y[draws], b[draws])
+    return float(np.percentile(diffs, 2.5)), float(np.percentile(diffs, 97.5))
+
+
+def _auc_rows(Y: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """ROC-AUC of every row at once (Mann-Whitney with average ranks for ties), equal to
+    ``roc_auc_score`` row by row; every row must hold both classes."""
+    from scipy.stats import rankdata
+
+    ranks = rankdata(S, axis=1)
+    n1 = Y.sum(axis=1)
+    n0 = Y.shape[1] - n1
+    return ((ranks * Y).sum(axis=1) - n1 * (n1 + 1) / 2) / (n1 * n0)
+
+
+def _bootstrap_indices(y: np.ndarray, n_boot: int, seed: int) -> np.ndarray | None:
+    """``(n_boot, n)`` resampled indices, each row with both classes (rows without are
+    redrawn)."""
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 10:
+        raise ValueError(f"n_boot must be an integer >= 10, got {n_boot!r}")
+    if len(np.unique(y)) < 2:
+        return None
+    rng = np.random.default_rng(seed)
+    draws = []
+    while len(draws) < n_boot:
+        d = rng.integers(0, len(y), len(y))
+        if 0 < y[d].sum() < len(d):
+            draws.append(d)
+    return np.stack(draws)

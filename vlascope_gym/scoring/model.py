@@ -108,6 +108,10 @@ class VLAScope(BaseEstimator):
             statistics.
         n_pca_prefixes: at most this many evenly spaced eligible prefixes per training
             rollout are used to fit the representation standardiser and PCA.
+        type_encoding: how the predicted type enters the risk input: ``"onehot"`` (the
+            paper: the most probable type) or ``"proba"`` (beyond the paper: the type
+            classifier's seven probabilities, at training time those of the inner
+            leave-one-task-out; a session then needs ``type_probs``).
         training_types: ``"predicted"`` (the paper: the one-hot type of each training
             rollout comes from a type classifier fitted in a further leave-one-task-out
             over the training tasks) or ``"true"`` (the recorded category).
@@ -153,6 +157,7 @@ class VLAScope(BaseEstimator):
         ema_alpha: float = 0.1,
         window: int = 10,
         n_pca_prefixes: int = 8,
+        type_encoding: str = "onehot",
         training_types: str = "predicted",
         tol: float = 1e-4,
         max_iter: int = 3000,
@@ -176,6 +181,7 @@ class VLAScope(BaseEstimator):
         self.ema_alpha = ema_alpha
         self.window = window
         self.n_pca_prefixes = n_pca_prefixes
+        self.type_encoding = type_encoding
         self.training_types = training_types
         self.tol = tol
         self.max_iter = max_iter
@@ -211,7 +217,9 @@ class VLAScope(BaseEstimator):
             positive_int(name, 1)
         for name in ("C", "ood_C", "type_C", "tol", "text_weight"):
             positive(name)
-        RiskLayout.from_params(self.features, self.action_groups, 1, self.n_components)
+        RiskLayout.from_params(
+            self.features, self.action_groups, 1, self.n_components, self.type_encoding
+        )
         Aggregation(self.aggregation, self.ema_alpha, self.window)
         check_z0_parts(self.ood_inputs)
         if self.training_types not in TRAINING_TYPES:
@@ -309,7 +317,9 @@ class VLAScope(BaseEstimator):
     def _fit_characterizer(
         self, prep: PreparedRollouts, idx: np.ndarray, inner_cache: dict | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Module 1 and the training-side types; returns the OOD indices and their types.
+        """Module 1 and the training-side types; returns the OOD indices and their types
+        as ``(n, 7)`` probabilities (one-hot for ``training_types="true"``), which each
+        risk model turns into its own type block (:meth:`RiskLayout.type_rows`).
 
         ``inner_cache`` (a dict owned by the caller) keeps the inner type classifiers by
         training set, so that folds whose inner splits coincide fit each one once.
@@ -329,7 +339,8 @@ class VLAScope(BaseEstimator):
         self.type_classifier_ = clf.fit(prep.z0_rows(ood), true_types)
         train_types = self._training_types(prep, ood, true_types, inner_cache)
         self.training_types_ = {
-            prep.ids[i]: SHIFT_TYPES[t] for i, t in zip(ood, train_types, strict=True)
+            prep.ids[i]: SHIFT_TYPES[t]
+            for i, t in zip(ood, train_types.argmax(axis=1), strict=True)
         }
         return ood, train_types
 
@@ -360,7 +371,7 @@ class VLAScope(BaseEstimator):
         cache: dict | None = None,
     ):
         if self.training_types == "true":
-            return true
+            return np.eye(len(SHIFT_TYPES))[true]
         tasks = prep.tasks[ood]
         groups = np.unique(tasks)
         if len(groups) < 2:
@@ -369,7 +380,7 @@ class VLAScope(BaseEstimator):
                 f"inner leave-one-task-out, got task {groups.tolist()}; pass "
                 "training_types='true' to train on the recorded types"
             )
-        predicted = np.empty(len(ood), dtype=np.int64)
+        predicted = np.empty((len(ood), len(SHIFT_TYPES)))
         bar = tqdm(groups, desc="inner type folds", disable=not self.verbose, leave=False)
         for task in bar:
             held = tasks == task
@@ -384,7 +395,7 @@ class VLAScope(BaseEstimator):
                 clf = self._fit_inner_type_classifier(prep, rows)
                 if cache is not None:
                     cache[rows.tobytes()] = clf
-            predicted[held] = type_probabilities(clf, prep.z0_rows(ood[held])).argmax(axis=1)
+            predicted[held] = type_probabilities(clf, prep.z0_rows(ood[held]))
         return predicted
 
     def _fit_inner_type_classifier(self, prep: PreparedRollouts, rows: np.ndarray) -> Pipeline:
@@ -394,7 +405,9 @@ class VLAScope(BaseEstimator):
         return self._type_classifier(prep.z0_dim // 2).fit(prep.z0_rows(rows), labels)
 
     def _risk_layout(self, d_h: int) -> RiskLayout:
-        return RiskLayout.from_params(self.features, self.action_groups, d_h, self.n_components)
+        return RiskLayout.from_params(
+            self.features, self.action_groups, d_h, self.n_components, self.type_encoding
+        )
 
     def _risk_training_set(self, prep: PreparedRollouts, ood: np.ndarray, types: np.ndarray):
         """The OOD training rollouts that run past ``k_min``, and their types."""
@@ -473,7 +486,8 @@ class VLAScope(BaseEstimator):
         X = np.empty((int(ends[-1]), len(features.layout.names)))
         y = np.repeat(prep.failed[elig].astype(np.int64), counts)
         w = np.repeat(1.0 / counts, counts)
-        pairs = zip(elig, elig_types, ends - counts, ends, strict=True)
+        type_rows = features.layout.type_rows(elig_types)
+        pairs = zip(elig, type_rows, ends - counts, ends, strict=True)
         for i, t, lo, hi in tqdm(
             pairs, total=len(elig), desc="risk features", disable=not self.verbose, leave=False
         ):
@@ -483,13 +497,16 @@ class VLAScope(BaseEstimator):
                     P = projected[i]
                 else:
                     P = features.project_steps(prep.rollouts[i].representations, prep.lengths[i])
-            X[lo:hi] = features.from_projected_steps(int(t), prep.actions[i], P)[:-1]
+            X[lo:hi] = features.from_projected_steps(t, prep.actions[i], P)[:-1]
         scale, clf = fit_risk_classifier(
             X, y, w, C=self.C, tol=self.tol, max_iter=self.max_iter, overwrite=True
         )
         self.risk_pipeline_ = Pipeline([("features", ct), ("scale", scale), ("classifier", clf)])
         self.risk_params_ = RiskParameters.from_pipeline(
-            self.risk_pipeline_, k_min=self.k_min, aggregation=self._aggregation
+            self.risk_pipeline_,
+            k_min=self.k_min,
+            aggregation=self._aggregation,
+            type_encoding=self.type_encoding,
         )
         return len(X)
 
@@ -574,45 +591,54 @@ class VLAScope(BaseEstimator):
             check_type_gates(self.type_gates),
         )
 
-    def session(self, ood_type: str | None) -> RiskSession:
-        """A fresh streaming risk session for a rollout of predicted type ``ood_type``."""
+    def session(self, ood_type: str | None, type_probs=None) -> RiskSession:
+        """A fresh streaming risk session for a rollout of predicted type ``ood_type``
+        (``type_probs``: the characterization's probabilities, which a model fitted with
+        ``type_encoding="proba"`` reads instead of the one-hot)."""
         self._check_fitted()
-        return RiskSession(self.risk_params_, ood_type, self.training_ranges_)
+        return RiskSession(self.risk_params_, ood_type, self.training_ranges_, type_probs)
 
     def predict_risk_features(self, X: np.ndarray) -> np.ndarray:
         """Failure probabilities of model-space rows, through the fitted ``S_x`` + classifier."""
         self._check_fitted()
         return self.risk_pipeline_[1:].predict_proba(X)[:, 1]
 
-    def predict_risk(self, rollout: Rollout, ood_type: str | None = None) -> np.ndarray:
+    def predict_risk(
+        self, rollout: Rollout, ood_type: str | None = None, type_probs=None
+    ) -> np.ndarray:
         """Risks of a whole rollout at once: ``(T,)``, entry ``k - 1`` after ``k`` actions.
 
-        NaN for ``k < k_min``. ``ood_type`` defaults to the characterizer's prediction.
+        NaN for ``k < k_min``. ``ood_type`` and ``type_probs`` default to the
+        characterizer's outputs on ``rollout.z0``.
         """
         self._check_fitted()
-        if ood_type is None:
-            ood_type = self.characterize(rollout.z0).type
+        if ood_type is None and type_probs is None:
+            ood = self.characterize(rollout.z0)
+            ood_type, type_probs = ood.type, ood.type_probs
         params = self.risk_params_
-        type_index = SHIFT_TYPES.index(ood_type)
+        type_row = params.layout.type_row(ood_type, type_probs)
         out = np.full(rollout.T, np.nan)
         if rollout.T >= self.k_min:
             H = rollout.representations if params.layout.use_representation else None
             X = params.features.prefix_features(
-                type_index, action_feature_prefixes(rollout.commands), H
+                type_row, action_feature_prefixes(rollout.commands), H
             )
             out[self.k_min - 1 :] = self.predict_risk_features(X)
         return out
 
-    def recompute_risk(self, ood_type: str | None, commands, representations) -> float:
+    def recompute_risk(
+        self, ood_type: str | None, commands, representations, type_probs=None
+    ) -> float:
         """The paper's scorer: the risk at ``k = len(commands)``, recomputed from scratch.
 
-        Forms the raw input (one-hot type, action features over actions ``1..k``, aggregate
+        Forms the raw input (type block, action features over actions ``1..k``, aggregate
         of the representations ``k_min..k``) and runs the whole scikit-learn pipeline,
         including ``S_h`` and the PCA. Slow by design: the reference for the session.
         """
         self._check_fitted()
-        type_index = SHIFT_TYPES.index(ood_type) if ood_type is not None else None
-        row = self.risk_params_.features.raw_row(type_index, commands, representations)
+        params = self.risk_params_
+        type_row = params.layout.type_row(ood_type, type_probs)
+        row = params.features.raw_row(type_row, commands, representations)
         return float(self.risk_pipeline_.predict_proba(row[None])[0, 1])
 
     # -- export ------------------------------------------------------------------------

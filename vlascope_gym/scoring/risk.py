@@ -21,6 +21,7 @@ that folded form (plain arrays, saved as ``risk_stream.npz`` in a bundle).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,12 +38,54 @@ from vlascope_gym.scoring.features import (
     action_features,
 )
 from vlascope_gym.scoring.scaler import FastStandardScaler
-from vlascope_gym.taxonomy import SHIFT_TYPES
+from vlascope_gym.taxonomy import SHIFT_TYPES, check_shift_type
 
 RISK_FEATURE_GROUPS: tuple[str, ...] = ("type", "actions", "representation")
 N_TYPES = len(SHIFT_TYPES)
 HEAD_DIM = N_TYPES + N_ACTION_FEATURES
 """Width of the raw input before the representation: one-hot type (7) + action features."""
+
+
+TYPE_ENCODINGS: tuple[str, ...] = ("onehot", "proba")
+"""How the predicted type enters the risk input: the paper's one-hot of the most probable
+type, or (beyond the paper) the type classifier's seven probabilities, which carry how sure
+the characterizer is and so, in part, how strong the shift is."""
+
+
+def check_type_encoding(encoding) -> str:
+    """Validate ``type_encoding``: one of :data:`TYPE_ENCODINGS`."""
+    if encoding not in TYPE_ENCODINGS:
+        raise ValueError(f"type_encoding must be one of {TYPE_ENCODINGS}, got {encoding!r}")
+    return encoding
+
+
+def check_type_probs(type_probs) -> np.ndarray:
+    """Validate a characterization's type probabilities: 7 finite values in [0, 1] that sum
+    to 1 (within 1e-6), as a ``{type: p}`` mapping (``Characterization.type_probs``) or a
+    sequence in :data:`SHIFT_TYPES` order; returned as a float64 array in that order."""
+    if isinstance(type_probs, Mapping):
+        if set(type_probs) != set(SHIFT_TYPES):
+            raise ValueError(
+                f"type_probs must map every shift type {SHIFT_TYPES} to its probability, got "
+                f"keys {sorted(map(str, type_probs))}"
+            )
+        type_probs = [type_probs[t] for t in SHIFT_TYPES]
+    try:
+        p = np.asarray(type_probs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"type_probs must be {N_TYPES} probabilities in SHIFT_TYPES order, got {type_probs!r}"
+        ) from None
+    if p.shape != (N_TYPES,):
+        raise ValueError(
+            f"type_probs must be {N_TYPES} probabilities in SHIFT_TYPES order, got shape {p.shape}"
+        )
+    if not np.isfinite(p).all() or (p < 0).any() or (p > 1).any() or abs(p.sum() - 1) > 1e-6:
+        raise ValueError(
+            f"type_probs must be probabilities (each in [0, 1], summing to 1), got "
+            f"{np.round(p, 6).tolist()}"
+        )
+    return p
 
 
 def check_feature_groups(features) -> tuple[str, ...]:
@@ -75,16 +118,56 @@ class RiskLayout:
     use_representation: bool
     d_h: int
     n_components: int
+    type_encoding: str = "onehot"
 
     @classmethod
-    def from_params(cls, features, action_groups, d_h: int, n_components: int) -> RiskLayout:
+    def from_params(
+        cls, features, action_groups, d_h: int, n_components: int, type_encoding: str = "onehot"
+    ) -> RiskLayout:
         features = check_feature_groups(features)
         if "actions" in features:
             groups = check_action_groups(action_groups)
             cols = tuple(sorted({c for g in groups for c in ACTION_FEATURE_GROUPS[g]}))
         else:
             cols = ()
-        return cls("type" in features, cols, "representation" in features, d_h, n_components)
+        return cls(
+            "type" in features,
+            cols,
+            "representation" in features,
+            d_h,
+            n_components,
+            check_type_encoding(type_encoding),
+        )
+
+    def type_row(self, ood_type: str | None, type_probs=None) -> np.ndarray | None:
+        """The type block of one rollout's input: the one-hot of ``ood_type``
+        (``"onehot"``) or the characterizer's probabilities ``type_probs`` (``"proba"``,
+        checked by :func:`check_type_probs`); None when the model reads no type."""
+        if not self.use_type:
+            return None
+        if self.type_encoding == "proba":
+            if type_probs is None:
+                raise ValueError(
+                    "this risk model reads the type probabilities (type_encoding='proba'): "
+                    "pass type_probs, the characterization's 7 probabilities in SHIFT_TYPES "
+                    "order"
+                )
+            return check_type_probs(type_probs)
+        if ood_type is None:
+            raise ValueError(
+                f"this risk model uses the shift type: pass one of {', '.join(SHIFT_TYPES)}"
+            )
+        row = np.zeros(N_TYPES)
+        row[SHIFT_TYPES.index(check_shift_type(ood_type))] = 1.0
+        return row
+
+    def type_rows(self, probs: np.ndarray) -> np.ndarray:
+        """Training-side type blocks from ``(n, 7)`` type probabilities: one-hot of their
+        argmax (``"onehot"``, the paper's predicted type) or the probabilities."""
+        probs = np.asarray(probs, dtype=np.float64)
+        if self.type_encoding == "proba":
+            return probs
+        return np.eye(N_TYPES)[probs.argmax(axis=1)]
 
     @property
     def input_dim(self) -> int:
@@ -129,14 +212,15 @@ class RiskLayout:
         return ColumnTransformer(parts, remainder="drop")
 
     def model_features(
-        self, type_index: int | None, actions: np.ndarray, reps: np.ndarray | None
+        self, type_row: np.ndarray | None, actions: np.ndarray, reps: np.ndarray | None
     ) -> np.ndarray:
-        """Model-space rows ``x_k`` from per-prefix action features and projected reps."""
+        """Model-space rows ``x_k`` from the type block (:meth:`type_row`), per-prefix
+        action features and projected reps."""
         blocks = []
         if self.use_type:
-            onehot = np.zeros((len(actions), N_TYPES))
-            onehot[:, type_index] = 1.0
-            blocks.append(onehot)
+            blocks.append(
+                np.broadcast_to(np.asarray(type_row, dtype=np.float64), (len(actions), N_TYPES))
+            )
         if self.action_columns:
             blocks.append(actions[:, list(self.action_columns)])
         if self.use_representation:
@@ -220,24 +304,24 @@ class RiskFeatures:
     aggregation: Aggregation
     projection: RepresentationProjection | None = None
 
-    def prefix_features(self, type_index: int | None, actions: np.ndarray, H) -> np.ndarray:
+    def prefix_features(self, type_row: np.ndarray | None, actions: np.ndarray, H) -> np.ndarray:
         """``x_k`` of one rollout at every step ``k = k_min .. T`` (row ``k - k_min``).
 
         Args:
-            type_index: index of the (predicted) type in :data:`SHIFT_TYPES`.
+            type_row: the type block, :meth:`RiskLayout.type_row` (None without a type).
             actions: ``(T, 14)`` from ``action_feature_prefixes(commands)``.
             H: ``(T, d_h)`` representations; only read when the model uses them. Projected
                 step by step before aggregating (the aggregations are linear).
         """
         P = self.project_steps(H, len(actions)) if self.layout.use_representation else None
-        return self.from_projected_steps(type_index, actions, P)
+        return self.from_projected_steps(type_row, actions, P)
 
     def project_steps(self, H, T: int) -> np.ndarray:
         """``A h_i`` for each step ``i = k_min .. T``: ``(T - k_min + 1, n_components)``."""
         return np.asarray(H[self.k_min - 1 : T], dtype=np.float64) @ self.projection.matrix.T
 
     def from_projected_steps(
-        self, type_index: int | None, actions: np.ndarray, P: np.ndarray | None
+        self, type_row: np.ndarray | None, actions: np.ndarray, P: np.ndarray | None
     ) -> np.ndarray:
         """:meth:`prefix_features` from :meth:`project_steps` already computed (``P`` is
         ignored, and may be None, when the model does not use the representation)."""
@@ -245,7 +329,7 @@ class RiskFeatures:
         reps = None
         if self.layout.use_representation:
             reps = self.aggregation.prefixes(P) - self.projection.center
-        return self.layout.model_features(type_index, actions[self.k_min - 1 : T], reps)
+        return self.layout.model_features(type_row, actions[self.k_min - 1 : T], reps)
 
     def from_raw(self, raw: np.ndarray) -> np.ndarray:
         """Model-space rows from raw input rows (what ``risk.onnx`` computes before ``S_x``)."""
@@ -260,19 +344,19 @@ class RiskFeatures:
             blocks.append(self.projection(raw[:, HEAD_DIM:]))
         return np.hstack(blocks)
 
-    def raw_row(self, type_index: int | None, commands, representations) -> np.ndarray:
+    def raw_row(self, type_row: np.ndarray | None, commands, representations) -> np.ndarray:
         """The raw input row at ``k = len(commands)``, recomputed from scratch.
 
         This is what the paper's scorer does at every call: action features over actions
         ``1..k`` and the aggregate of the representations from ``k_min`` through ``k``.
-        Returns ``(7 + 14 + d_h,)``: ``[one-hot type, action features, aggregate]``.
+        Returns ``(7 + 14 + d_h,)``: ``[type block, action features, aggregate]``.
         """
         k = len(commands)
         if k < self.k_min:
             raise ValueError(f"no risk before step k_min = {self.k_min}, got k = {k}")
         row = np.zeros(self.layout.input_dim)
-        if type_index is not None:
-            row[type_index] = 1.0
+        if type_row is not None:
+            row[:N_TYPES] = type_row
         row[N_TYPES:HEAD_DIM] = action_features(commands)
         if self.layout.use_representation:
             row[HEAD_DIM:] = self.aggregation.of(np.asarray(representations)[self.k_min - 1 : k])
@@ -336,7 +420,12 @@ class RiskParameters:
 
     @classmethod
     def from_pipeline(
-        cls, pipeline: Pipeline, *, k_min: int, aggregation: Aggregation
+        cls,
+        pipeline: Pipeline,
+        *,
+        k_min: int,
+        aggregation: Aggregation,
+        type_encoding: str = "onehot",
     ) -> RiskParameters:
         """Read the numbers out of a fitted risk pipeline (see the module docstring)."""
         ct, scale, clf = (pipeline.named_steps[s] for s in ("features", "scale", "classifier"))
@@ -349,7 +438,9 @@ class RiskParameters:
             projection = RepresentationProjection.from_pipeline(fitted["representation"][0])
             n_comp = len(projection.components)
         d_h = ct.n_features_in_ - HEAD_DIM
-        layout = RiskLayout("type" in fitted, action_cols, projection is not None, d_h, n_comp)
+        layout = RiskLayout(
+            "type" in fitted, action_cols, projection is not None, d_h, n_comp, type_encoding
+        )
         return cls(
             RiskFeatures(k_min, layout, aggregation, projection),
             x_mean=scale.mean_,
@@ -373,6 +464,7 @@ class RiskParameters:
             "action_columns": list(lay.action_columns),
             "use_representation": lay.use_representation,
             "n_components": lay.n_components,
+            "type_encoding": lay.type_encoding,
             "model_features": lay.names,
         }
 
@@ -412,6 +504,8 @@ class RiskParameters:
             bool(config["use_representation"]),
             int(config["d_h"]),
             int(config["n_components"]),
+            # Bundles written before the option existed read the one-hot type.
+            check_type_encoding(config.get("type_encoding", "onehot")),
         )
         features = RiskFeatures(
             int(config["k_min"]), layout, Aggregation(**config["aggregation"]), projection

@@ -300,12 +300,14 @@ class Scorer:
             self.type_gates,
         )
 
-    def session(self, ood_type: str | None) -> RiskSession:
-        """A fresh streaming session for one rollout of predicted type ``ood_type``."""
-        return RiskSession(self.risk_params, ood_type, self.training_ranges)
+    def session(self, ood_type: str | None, type_probs=None) -> RiskSession:
+        """A fresh streaming session for one rollout of predicted type ``ood_type``
+        (``type_probs``: the characterization's probabilities, read by a bundle fitted
+        with ``type_encoding="proba"``)."""
+        return RiskSession(self.risk_params, ood_type, self.training_ranges, type_probs)
 
     def risk_from_features(self, raw) -> np.ndarray:
-        """Failure risks of raw input rows ``[one-hot (7), actions (14), aggregate (d_h)]``,
+        """Failure risks of raw input rows ``[type block (7), actions (14), aggregate (d_h)]``,
         through ``risk.onnx``."""
         X = np.asarray(raw, dtype=np.float64)
         width = self.risk_params.layout.input_dim
@@ -315,10 +317,12 @@ class Scorer:
             raise ValueError("features must be finite")
         return self._risk.run(None, {"features": X})[0]
 
-    def recompute_risk(self, ood_type: str | None, commands, representations) -> float:
+    def recompute_risk(
+        self, ood_type: str | None, commands, representations, type_probs=None
+    ) -> float:
         """The risk at ``k = len(commands)`` recomputed from scratch through ``risk.onnx``."""
-        type_index = SHIFT_TYPES.index(ood_type) if ood_type is not None else None
-        row = self.risk_params.features.raw_row(type_index, commands, representations)
+        type_row = self.risk_params.layout.type_row(ood_type, type_probs)
+        row = self.risk_params.features.raw_row(type_row, commands, representations)
         return float(self.risk_from_features(row[None])[0])
 
     def __repr__(self) -> str:

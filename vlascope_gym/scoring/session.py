@@ -26,7 +26,7 @@ from vlascope_gym.scoring.features import (
     features_from_sums,
 )
 from vlascope_gym.scoring.risk import RiskParameters
-from vlascope_gym.taxonomy import SHIFT_TYPES, check_shift_type
+from vlascope_gym.taxonomy import check_shift_type
 
 
 def sigmoid(x: float) -> float:
@@ -103,6 +103,11 @@ more than a tenth of the update it serves."""
 class RiskSession:
     """Streaming failure risk of one rollout, for a fixed predicted shift type.
 
+    The type enters as the model was fitted to read it (``params.layout.type_encoding``):
+    the one-hot of ``ood_type``, or the characterizer's ``type_probs`` (a model fitted
+    with ``type_encoding="proba"`` refuses a session without them). Either way it is a
+    constant of the rollout, folded into the logit's offset once, here.
+
     Call :meth:`update` once per executed policy action, in order, with the decoded command
     and the representation of the forward pass that produced it. Steps count from 1; the
     return value is NaN while ``step < k_min`` and the failure probability afterwards.
@@ -120,7 +125,7 @@ class RiskSession:
     not), one ``d_h`` addition to the aggregate and one ``d_h`` dot product ``u . agg``,
     the whole representation term of the logit. Float32 representations are read as they
     are, without a float64 copy. Sessions are independent: create one per rollout with
-    ``scorer.session(ood_type)``.
+    ``scorer.session(ood_type, type_probs=...)``.
 
     Example:
         >>> from vlascope_gym import scoring
@@ -138,23 +143,30 @@ class RiskSession:
     """
 
     def __init__(
-        self, params: RiskParameters, ood_type: str | None, ranges: TrainingRanges | None = None
+        self,
+        params: RiskParameters,
+        ood_type: str | None,
+        ranges: TrainingRanges | None = None,
+        type_probs=None,
     ) -> None:
-        if ood_type is None:
-            if params.layout.use_type:
-                raise ValueError(
-                    f"this risk model uses the shift type: pass one of {', '.join(SHIFT_TYPES)}"
-                )
-            type_index = 0
+        if ood_type is not None:
+            check_shift_type(ood_type)
+        row = params.layout.type_row(ood_type, type_probs)
+        # Without a type every entry of type_offsets is the same base; with one, the one-hot
+        # reads its entry (exactly) and probabilities mix them (they sum to 1).
+        if row is None:
+            type_offset = float(params.type_offsets[0])
+        elif params.layout.type_encoding == "onehot":
+            type_offset = float(params.type_offsets[int(row.argmax())])
         else:
-            type_index = SHIFT_TYPES.index(check_shift_type(ood_type))
+            type_offset = float(row @ params.type_offsets)
         self.params = params
         # Without training ranges, only the bound below which no sum can overflow applies.
         self.ranges = ranges if ranges is not None else TrainingRanges.unbounded()
         self.type = ood_type
         self.k_min = params.k_min
         self.d_h = params.d_h
-        self._offset = float(params.type_offsets[type_index]) - params.rep_offset
+        self._offset = type_offset - params.rep_offset
         self._w_sums = params.action_weights[:7].tolist()
         self._w_pairs = params.action_weights[7:].tolist()
         self._u = np.ascontiguousarray(params.u, dtype=np.float64)  # what ddot reads as is

@@ -242,7 +242,7 @@ class RiskMonitorWrapper(gym.Wrapper):
             )
         ood = characterize_initial(self.scorer, z0, _WHO)
         self.characterization = ood
-        self._session = self.scorer.session(ood.type)
+        self._session = self.scorer.session(ood.type, type_probs=ood.type_probs)
         self._scored = ood.gate or not self.gate
         self.session = self._session if self._scored else None
         self._ood_info = {"ood_score": ood.score, "ood_type": ood.type, "ood_gate": ood.gate}

@@ -1,0 +1,174 @@
+"""Beyond the paper: the probability type input, the inner-LOTO selection, Platt
+recalibration folded into the bundle, early abort, ECE and paired bootstrap intervals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vlascope_gym.report import beyond
+from vlascope_gym.scoring import VLAScope, cross_validate
+from vlascope_gym.scoring.metrics import paired_bootstrap_auc, paired_bootstrap_difference
+from vlascope_gym.scoring.recalibration import PlattScaling, fit_platt, fold_into
+from vlascope_gym.scoring.runtime import load
+from vlascope_gym.scoring.selection import (
+    candidate_grid,
+    held_out_auc,
+    nested_selection,
+    select_variant,
+)
+from vlascope_gym.scoring.synthetic import make_synthetic_rollouts
+from vlascope_gym.scoring.validation import cross_validate_variants
+from vlascope_gym.taxonomy import SHIFT_TYPES
+
+STEPS = (10, 20)
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    return make_synthetic_rollouts(
+        n_tasks=4, n_id=4, n_ood=5, d_model=8, d_h=16, budget=40, seed=1, shift_strength=2.0
+    ).materialize()
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return candidate_grid(VLAScope(), n_components=(2, 4))
+
+
+@pytest.fixture(scope="module")
+def outer(rollouts, grid):
+    return cross_validate_variants(rollouts, grid, checkpoints=STEPS)
+
+
+def test_the_grid_varies_only_the_risk_predictor():
+    grid = candidate_grid(VLAScope(C=0.5), n_components=(8, 32))
+    assert list(grid) == ["onehot-pc8", "onehot-pc32", "proba-pc8", "proba-pc32"]
+    assert grid["proba-pc8"].get_params() == {
+        **VLAScope(C=0.5).get_params(),
+        "n_components": 8,
+        "type_encoding": "proba",
+    }
+    with pytest.raises(ValueError, match="empty"):
+        candidate_grid(VLAScope(), n_components=())
+
+
+def test_type_encoding_is_validated():
+    with pytest.raises(ValueError, match="type_encoding must be one of"):
+        VLAScope(type_encoding="soft")
+
+
+def test_a_proba_session_needs_valid_probabilities(rollouts):
+    model = VLAScope(n_components=4, type_encoding="proba").fit(rollouts)
+    ood = model.characterize(rollouts[-1].z0)
+    with pytest.raises(ValueError, match="pass type_probs"):
+        model.session(ood.type)
+    bad = {**ood.type_probs, "camera": ood.type_probs["camera"] + 0.5}
+    with pytest.raises(ValueError, match="summing to 1"):
+        model.session(ood.type, type_probs=bad)
+    with pytest.raises(ValueError, match="map every shift type"):
+        model.session(ood.type, type_probs={"camera": 1.0})
+    with pytest.raises(ValueError, match="shape"):
+        model.session(ood.type, type_probs=[1.0, 0.0])
+    nan = dict.fromkeys(SHIFT_TYPES, np.nan)
+    with pytest.raises(ValueError, match="probabilities"):
+        model.session(ood.type, type_probs=nan)
+    # Two sessions that differ only in the probabilities give different risks.
+    r = rollouts[-1]
+    a = model.session(ood.type, type_probs=ood.type_probs)
+    sure = dict.fromkeys(SHIFT_TYPES, 0.0) | {ood.type: 1.0}
+    b = model.session(ood.type, type_probs=sure)
+    ra = [a.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    rb = [b.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    assert not np.allclose(ra[9:], rb[9:])
+
+
+def test_a_onehot_model_gives_the_papers_risks_with_or_without_probabilities(rollouts):
+    model = VLAScope(n_components=4).fit(rollouts)
+    r = rollouts[-1]
+    ood = model.characterize(r.z0)
+    plain, given = model.session(ood.type), model.session(ood.type, type_probs=ood.type_probs)
+    for c, h in zip(r.commands, r.representations, strict=True):
+        assert plain.update(c, h) == given.update(c, h) or np.isnan(plain.risk)
+
+
+def test_selection_picks_the_best_mean_held_out_auc(rollouts, grid, outer):
+    choice = select_variant(rollouts, grid, steps=STEPS)
+    means = {n: np.mean([held_out_auc(outer[n], k) for k in STEPS]) for n in grid}
+    assert choice.best == max(means, key=means.get)
+    assert choice.scores[choice.best] == pytest.approx(means[choice.best], abs=1e-12)
+    with pytest.raises(ValueError, match="positive integers"):
+        select_variant(rollouts, grid, steps=(0,))
+
+
+def test_nested_selection_reports_each_tasks_choice_made_without_it(rollouts, grid, outer):
+    report, choices = nested_selection(rollouts, grid, outer, steps=STEPS)
+    assert sorted(choices) == [0, 1, 2, 3]
+    for i, p in enumerate(report.predictions):
+        assert p is outer[choices[p.task_id].best].predictions[i]
+    # Task 0's choice is what a selection on tasks 1-3 alone makes.
+    alone = select_variant([r for r in rollouts if r.task_id != 0], grid, steps=STEPS)
+    assert choices[0].best == alone.best
+    with pytest.raises(ValueError, match="missing"):
+        nested_selection(rollouts, grid, {}, steps=STEPS)
+
+
+def test_platt_is_monotone_and_folds_into_the_bundle(rollouts, tmp_path):
+    train = [r for r in rollouts if r.task_id != 3]
+    report = cross_validate(train, VLAScope(n_components=4))
+    platt = fit_platt(report.predictions, 10)
+    assert platt.a_ > 0
+    x = np.linspace(0.01, 0.99, 50)
+    assert np.all(np.diff(platt.transform(x)) > 0)
+    model = VLAScope(n_components=4).fit(train)
+    r = next(r for r in rollouts if r.task_id == 3 and r.is_ood)
+    before = model.predict_risk(r)
+    fold_into(model, platt)
+    after = model.predict_risk(r)
+    np.testing.assert_allclose(after[9:], platt.transform(before[9:]), rtol=0, atol=1e-9)
+    scorer = load(model.export(tmp_path / "bundle"))
+    ood = scorer.characterize(r.z0)
+    session = scorer.session(ood.type, type_probs=ood.type_probs)
+    streamed = [session.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    np.testing.assert_allclose(streamed[9:-1], after[9:-1], rtol=0, atol=1e-9)
+
+
+def test_platt_refuses_what_it_cannot_fit():
+    with pytest.raises(ValueError, match="failed and successful"):
+        PlattScaling().fit([0.2, 0.3], [1, 1])
+    with pytest.raises(ValueError, match="probabilities"):
+        PlattScaling().fit([0.2, 1.3], [1, 0])
+    with pytest.raises(ValueError, match="invert"):
+        PlattScaling().fit([0.9, 0.8, 0.1, 0.2], [0, 0, 1, 1])
+    with pytest.raises(ValueError, match="not fitted"):
+        PlattScaling().transform([0.5])
+
+
+def test_ece_of_known_bins():
+    y = np.array([0, 0, 1, 1])
+    assert beyond.expected_calibration_error(y, np.array([0.0, 0.0, 1.0, 1.0])) == 0.0
+    # One bin at 0.55 holding half failures: |0.55 - 0.5| = 0.05.
+    assert beyond.expected_calibration_error(y, np.full(4, 0.55)) == pytest.approx(0.05)
+
+
+def test_early_abort_truncates_at_the_first_step_over_the_held_out_threshold(rollouts):
+    report = cross_validate(rollouts, VLAScope(n_components=4))
+    out = beyond.early_abort(report, alphas=(0.2,), steps=(10, 30))["by_alpha"]["0.2"]
+    assert 0 <= out["failed_steps_saved"] <= 1 and 0 <= out["false_alarm_rate"] <= 1
+    # Fewer successes than split conformal needs at this alpha: skipped, named.
+    tiny = beyond.early_abort(report, alphas=(0.01,), steps=(10, 30))["by_alpha"]["0.01"]
+    assert tiny["skipped"] and tiny["recall"] is None
+
+
+def test_paired_bootstrap_is_seeded_and_paired():
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 2, 300)
+    good, bad = y + rng.normal(0, 0.5, 300), rng.normal(0, 1, 300)
+    a = paired_bootstrap_auc(y, {"good": good, "bad": bad}, n_boot=200, seed=3)
+    assert a == paired_bootstrap_auc(y, {"good": good, "bad": bad}, n_boot=200, seed=3)
+    assert a["good"][0] > a["bad"][1]
+    lo, hi = paired_bootstrap_difference(y, good, bad, n_boot=200, seed=3)
+    assert 0 < lo < hi
+    assert paired_bootstrap_auc(np.ones(5), {"x": np.arange(5.0)})["x"] is None
+    with pytest.raises(ValueError, match="n_boot"):
+        paired_bootstrap_auc(y, {"x": good}, n_boot=3)

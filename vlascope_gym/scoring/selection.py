@@ -1,0 +1,195 @@
+"""Choosing a risk predictor among :class:`VLAScope` variants by an inner leave-one-task-out.
+
+Beyond the paper, whose risk predictor has fixed hyperparameters (32 PCA components, the
+one-hot predicted type): :func:`select_variant` cross-validates a few candidates on the
+training tasks only and keeps the one with the best mean held-out ROC-AUC over
+:data:`SELECTION_STEPS`, so the choice never sees the task it is judged on. The
+candidates differ only in the risk predictor (they share the characterizer), so one
+cross-validation fits them all on shared folds (:func:`cross_validate_variants`).
+
+:func:`nested_selection` is the honest evaluation of that procedure: for every outer
+held-out task it selects on the other nine, then reports the chosen candidate's outer
+held-out predictions for that task. The model it describes is what ``vlascope train
+--select`` fits: selection on the whole store, then a refit of the winner.
+
+Example:
+    >>> from vlascope_gym import scoring
+    >>> rollouts = scoring.make_synthetic_rollouts(n_tasks=4, n_id=4, n_ood=4,
+    ...     d_model=8, d_h=16, budget=40, seed=0).materialize()
+    >>> grid = candidate_grid(scoring.VLAScope(), n_components=(2, 4))
+    >>> sorted(grid)
+    ['onehot-pc2', 'onehot-pc4', 'proba-pc2', 'proba-pc4']
+    >>> choice = select_variant(rollouts, grid, steps=(10, 20))
+    >>> choice.best in grid
+    True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from vlascope_gym.scoring.metrics import roc_auc
+from vlascope_gym.scoring.model import VLAScope
+from vlascope_gym.scoring.risk import TYPE_ENCODINGS
+from vlascope_gym.scoring.validation import CVReport, cross_validate_variants
+
+SELECTION_STEPS: tuple[int, ...] = (10, 30, 60)
+"""The steps whose held-out ROC-AUCs are averaged to rank candidates (the report's early,
+middle and step-60 checkpoints)."""
+
+DEFAULT_COMPONENTS: tuple[int, ...] = (8, 16, 32)
+
+
+def candidate_grid(
+    model: VLAScope,
+    *,
+    n_components: Sequence[int] = DEFAULT_COMPONENTS,
+    type_encodings: Sequence[str] = TYPE_ENCODINGS,
+) -> dict[str, VLAScope]:
+    """Variants of ``model`` over PCA sizes and type encodings, named ``"proba-pc16"``.
+
+    Every other parameter is ``model``'s; with its defaults the grid contains the paper's
+    predictor (``"onehot-pc32"``).
+    """
+    base = model.get_params()
+    out = {}
+    for encoding in type_encodings:
+        for n in n_components:
+            out[f"{encoding}-pc{n}"] = VLAScope(
+                **{**base, "type_encoding": encoding, "n_components": n}
+            )
+    if not out:
+        raise ValueError("the candidate grid is empty: pass n_components and type_encodings")
+    return out
+
+
+def held_out_auc(report: CVReport, step: int) -> float | None:
+    """Held-out risk ROC-AUC at ``step`` over the shifted rollouts still active there."""
+    active = [p for p in report.predictions if p.is_ood and p.T > step]
+    y = np.array([p.label for p in active], dtype=np.int64)
+    s = np.array([p.risk_at(step) for p in active])
+    return roc_auc(y, s) if len(active) else None
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The outcome of :func:`select_variant`.
+
+    Attributes:
+        best: the chosen candidate's name (ties: the first in the grid's order).
+        by_step: every candidate's held-out ROC-AUC at each selection step.
+        scores: their means (None where some step is undefined).
+    """
+
+    best: str
+    by_step: dict[str, dict[int, float | None]]
+    scores: dict[str, float | None]
+
+    def to_dict(self) -> dict:
+        return {
+            "best": self.best,
+            "scores": dict(self.scores),
+            "by_step": {n: {str(k): v for k, v in d.items()} for n, d in self.by_step.items()},
+        }
+
+
+def _rank(reports: Mapping[str, CVReport], steps: Sequence[int]) -> Selection:
+    by_step = {n: {k: held_out_auc(r, k) for k in steps} for n, r in reports.items()}
+    scores = {
+        n: (None if any(v is None for v in d.values()) else float(np.mean(list(d.values()))))
+        for n, d in by_step.items()
+    }
+    ranked = [n for n in reports if scores[n] is not None]
+    if not ranked:
+        raise ValueError(f"no candidate has a defined held-out ROC-AUC at steps {list(steps)}")
+    best = max(ranked, key=lambda n: scores[n])  # max keeps the first of equals
+    return Selection(best, by_step, scores)
+
+
+def _check_steps(steps) -> tuple[int, ...]:
+    steps = tuple(steps)
+    if not steps or any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in steps):
+        raise ValueError(f"steps must be positive integers, got {steps!r}")
+    return steps
+
+
+def select_variant(
+    rollouts,
+    candidates: Mapping[str, VLAScope],
+    *,
+    steps: Sequence[int] = SELECTION_STEPS,
+    n_jobs: int = 1,
+    progress: bool = False,
+) -> Selection:
+    """The candidate with the best mean leave-one-task-out risk ROC-AUC over ``steps``.
+
+    ``rollouts`` needs at least three tasks (each inner training set must hold two for the
+    predicted training types). The steps must not precede the candidates' ``k_min``.
+    """
+    steps = _check_steps(steps)
+    if not candidates:
+        raise ValueError("select_variant needs at least one candidate")
+    reports = cross_validate_variants(
+        rollouts, candidates, checkpoints=steps, n_jobs=n_jobs, progress=progress
+    )
+    return _rank(reports, steps)
+
+
+def _subset(rollouts, indices: np.ndarray):
+    if hasattr(rollouts, "select"):  # a RolloutDataset: a lazy view, nothing read
+        return rollouts.select(indices)
+    return [rollouts[int(i)] for i in indices]
+
+
+def nested_selection(
+    rollouts,
+    candidates: Mapping[str, VLAScope],
+    outer: Mapping[str, CVReport],
+    *,
+    steps: Sequence[int] = SELECTION_STEPS,
+    n_jobs: int = 1,
+    progress: bool = False,
+) -> tuple[CVReport, dict[int, Selection]]:
+    """Selection evaluated without seeing the held-out task.
+
+    Args:
+        rollouts: the store the ``outer`` reports were cross-validated on.
+        candidates: the grid; ``outer`` must hold each candidate's leave-one-task-out
+            report on ``rollouts`` (same order of predictions).
+        steps: the selection steps.
+
+    Returns:
+        The pooled held-out report of the procedure (for each task, the predictions of the
+        candidate chosen on the other tasks) and each task's :class:`Selection`.
+    """
+    steps = _check_steps(steps)
+    missing = [n for n in candidates if n not in outer]
+    if missing:
+        raise ValueError(f"outer reports missing for candidates {missing}")
+    first = outer[next(iter(candidates))]
+    tasks = np.array([p.task_id for p in first.predictions])
+    choices: dict[int, Selection] = {}
+    for task in np.unique(tasks):
+        inner = _subset(rollouts, np.flatnonzero(tasks != task))
+        choices[int(task)] = select_variant(
+            inner, candidates, steps=steps, n_jobs=n_jobs, progress=progress
+        )
+    predictions = [outer[choices[int(t)].best].predictions[i] for i, t in enumerate(tasks.tolist())]
+    folds = [
+        {**f, "selected": choices[int(f["task_id"])].best}
+        for f in first.folds
+        if int(f["task_id"]) in choices
+    ]
+    report = dataclasses.replace(
+        first,
+        predictions=predictions,
+        params={"selection": sorted(candidates), "steps": list(steps)},
+        folds=folds,
+        models=None,
+        _cache={},
+    )
+    return report, choices

@@ -140,3 +140,35 @@ def test_type_gates_from_the_command_line(tmp_path, capsys):
         )
         assert rc == 2 and message in err and "Traceback" not in err, err
         assert not (tmp_path / "m2").exists()
+
+
+def test_select_and_recalibrate_fit_the_chosen_candidate_and_fold_platt_in(tmp_path, capsys):
+    from vlascope_gym.cli import main
+    from vlascope_gym.scoring import VLAScope, cross_validate
+    from vlascope_gym.scoring.recalibration import fit_platt
+    from vlascope_gym.scoring.selection import default_grid, select_variant
+
+    rollouts = small_rollouts(n_tasks=4)
+    store = write_store(tmp_path / "store", rollouts)
+    rc = main(
+        ["train", str(store), "--out", str(tmp_path / "m"), *ARGS, "--select", "--recalibrate"]
+    )
+    assert rc == 0, capsys.readouterr().err
+    manifest = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    grid = default_grid(VLAScope(n_components=N_COMPONENTS))
+    choice = select_variant(RolloutDataset(store), grid)
+    assert manifest["metadata"]["selection"]["best"] == choice.best
+    chosen = grid[choice.best]
+    assert manifest["risk"]["type_encoding"] == chosen.type_encoding
+    assert manifest["risk"]["n_components"] == chosen.n_components
+    platt = fit_platt(cross_validate(RolloutDataset(store), chosen).predictions, 10)
+    assert manifest["metadata"]["recalibration"]["a"] == pytest.approx(platt.a_, abs=1e-9)
+    # The bundle's risks are the plain refit's risks through that Platt map.
+    plain = chosen.fit(RolloutDataset(store))
+    scorer = scoring.load(tmp_path / "m")
+    r = next(r for r in rollouts if r.is_ood and r.T > 20)
+    ood = scorer.characterize(r.z0)
+    session = scorer.session(ood.type, type_probs=ood.type_probs)
+    got = [session.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    want = platt.transform(plain.predict_risk(r, ood.type, ood.type_probs))
+    np.testing.assert_allclose(got[9:-1], want[9:-1], rtol=0, atol=1e-9)

@@ -8,13 +8,23 @@ risk over the alarm's step range, so that at most a fraction alpha of successful
 rollouts ever raise an alarm there. The bundle's manifest stores it under "alarm"
 (read by RiskMonitorWrapper(alarm="conformal")).
 
+Beyond the paper: ``--select`` cross-validates the selection grid (the PCA size, half and
+a quarter of it, each with the one-hot or the probability type input;
+:func:`vlascope_gym.scoring.selection.default_grid`) on the same folds and fits the
+candidate with the best mean held-out risk ROC-AUC at steps 10, 30 and 60;
+``--recalibrate`` fits a Platt map on the chosen model's held-out risks and folds it into
+the risk classifier (the alarm is calibrated on the recalibrated risks). The manifest
+records both under ``metadata``.
+
 Example:
     vlascope train rollouts/ --out models/ --alpha 0.1 --alarm-steps 10 60
+    vlascope train rollouts/ --out models/ --select --recalibrate
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from vlascope_gym.commands import fitting
 
@@ -23,6 +33,17 @@ _STAGES = ("cross-validating for the alarm", "fitting on every task", "exporting
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     fitting.add_arguments(parser, "bundle directory to write", "MODELS")
+    parser.add_argument(
+        "--select",
+        action="store_true",
+        help="choose the risk predictor's PCA size and type input by leave-one-task-out "
+        "(best mean held-out ROC-AUC at steps 10, 30, 60) instead of taking the given ones",
+    )
+    parser.add_argument(
+        "--recalibrate",
+        action="store_true",
+        help="fold a Platt recalibration fitted on the held-out risks into the bundle",
+    )
 
 
 def _percent(a: int, b: int) -> str:
@@ -49,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
     from vlascope_gym.commands.store_checks import InputError
     from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
     from vlascope_gym.scoring.export import holds_bundle
+    from vlascope_gym.scoring.recalibration import fit_platt, fold_into
+    from vlascope_gym.scoring.selection import SELECTION_STEPS, default_grid, rank_reports
+    from vlascope_gym.scoring.validation import cross_validate_variants
 
     try:
         s = fitting.setup("train", args)
@@ -61,17 +85,49 @@ def run(args: argparse.Namespace) -> int:
     def work(ds):
         stages = tqdm(_STAGES, desc="train", unit="stage")
         stages.set_postfix_str(_STAGES[0])
-        cv = scoring.cross_validate(ds, model, progress=True, n_jobs=args.jobs)
+        chosen, selection = model, None
+        if args.select:
+            grid = default_grid(model)
+            reports = cross_validate_variants(
+                ds, grid, checkpoints=SELECTION_STEPS, progress=True, n_jobs=args.jobs
+            )
+            selection = rank_reports(reports, SELECTION_STEPS)
+            chosen, cv = grid[selection.best], reports[selection.best]
+        else:
+            cv = scoring.cross_validate(ds, model, progress=True, n_jobs=args.jobs)
         stages.update()
         stages.set_postfix_str(_STAGES[1])
-        fitted = scoring.VLAScope(**{**model.get_params(), "verbose": True}).fit(ds)
+        fitted = scoring.VLAScope(**{**chosen.get_params(), "verbose": True}).fit(ds)
         stages.update()
-        return cv, fitted, stages
+        return cv, fitted, stages, selection
 
     try:
-        cv, fitted, stages = fitting.fit_on_store(s, work)
+        cv, fitted, stages, selection = fitting.fit_on_store(s, work)
     except (InputError, ValueError) as err:
         return s.fail(str(err))
+    metadata = {"data": str(args.data), "n_rollouts": len(s.dataset)}
+    if selection is not None:
+        metadata["selection"] = selection.to_dict()
+        print(
+            f"selected {selection.best} (mean held-out ROC-AUC "
+            f"{selection.scores[selection.best]:.4f} at steps {list(SELECTION_STEPS)})"
+        )
+    if args.recalibrate:
+        try:
+            platt = fit_platt(cv.predictions, fitted.k_min)
+        except ValueError as err:
+            stages.close()
+            return s.fail(f"--recalibrate: {err}")
+        fold_into(fitted, platt)
+        cv = dataclasses.replace(
+            cv,
+            predictions=[
+                p if p.risks is None else dataclasses.replace(p, risks=platt.transform(p.risks))
+                for p in cv.predictions
+            ],
+            _cache={},
+        )
+        metadata["recalibration"] = fitted.recalibration_
 
     try:
         alarm = calibrate_alarm(cv.predictions, alpha=s.alpha, steps=s.alarm_steps)
@@ -81,7 +137,6 @@ def run(args: argparse.Namespace) -> int:
     rates = cross_conformal_rates(cv.predictions, alpha=s.alpha, steps=s.alarm_steps)
 
     stages.set_postfix_str(_STAGES[2])
-    metadata = {"data": str(args.data), "n_rollouts": len(s.dataset)}
     try:
         path = fitted.export(
             args.out,

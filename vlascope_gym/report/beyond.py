@@ -202,15 +202,6 @@ SELECTED = "selected"
 """The report's name for the predictor chosen by the nested inner leave-one-task-out."""
 
 
-def grid_variants(model) -> dict:
-    """The selection grid around ``model``: its PCA size, half and a quarter of it (the
-    paper's 32: 8, 16, 32), each with either type input; the grid holds the method."""
-    from vlascope_gym.scoring.selection import candidate_grid
-
-    n = int(model.n_components)
-    return candidate_grid(model, n_components=sorted({max(1, n // 4), max(1, n // 2), n}))
-
-
 def beyond_section(
     rollouts,
     method_name: str,

@@ -38,6 +38,7 @@ from vlascope_gym.scoring.conformal import (
 )
 from vlascope_gym.scoring.features import ACTION_FEATURE_GROUPS
 from vlascope_gym.scoring.model import VLAScope
+from vlascope_gym.scoring.selection import default_grid
 from vlascope_gym.scoring.validation import (
     PAPER_CHECKPOINTS,
     PAPER_PROGRESS,
@@ -209,7 +210,7 @@ def run_evaluation(
     timing: dict = {}
     start = time.perf_counter()
     variants = fitted_variants(model)
-    grid, same_as = (beyond.grid_variants(model) if select else {}), {}
+    grid, same_as = (default_grid(model) if select else {}), {}
     for name, candidate in grid.items():
         params = candidate.get_params()
         twin = next((n for n, v in variants.items() if v.get_params() == params), None)

@@ -42,6 +42,7 @@ SELECTION_STEPS: tuple[int, ...] = (10, 30, 60)
 middle and step-60 checkpoints)."""
 
 DEFAULT_COMPONENTS: tuple[int, ...] = (8, 16, 32)
+"""The PCA sizes :func:`candidate_grid` tries unless told otherwise."""
 
 
 def candidate_grid(
@@ -65,6 +66,14 @@ def candidate_grid(
     if not out:
         raise ValueError("the candidate grid is empty: pass n_components and type_encodings")
     return out
+
+
+def default_grid(model: VLAScope) -> dict[str, VLAScope]:
+    """The grid ``vlascope evaluate`` and ``vlascope train --select`` search: ``model``'s
+    PCA size, half and a quarter of it (the paper's 32: 8, 16, 32), each with either type
+    input; it holds ``model`` itself."""
+    n = int(model.n_components)
+    return candidate_grid(model, n_components=sorted({max(1, n // 4), max(1, n // 2), n}))
 
 
 def held_out_auc(report: CVReport, step: int) -> float | None:
@@ -97,7 +106,8 @@ class Selection:
         }
 
 
-def _rank(reports: Mapping[str, CVReport], steps: Sequence[int]) -> Selection:
+def rank_reports(reports: Mapping[str, CVReport], steps: Sequence[int]) -> Selection:
+    """The :class:`Selection` among candidates' leave-one-task-out reports."""
     by_step = {n: {k: held_out_auc(r, k) for k in steps} for n, r in reports.items()}
     scores = {
         n: (None if any(v is None for v in d.values()) else float(np.mean(list(d.values()))))
@@ -136,7 +146,7 @@ def select_variant(
     reports = cross_validate_variants(
         rollouts, candidates, checkpoints=steps, n_jobs=n_jobs, progress=progress
     )
-    return _rank(reports, steps)
+    return rank_reports(reports, steps)
 
 
 def _subset(rollouts, indices: np.ndarray):

@@ -201,7 +201,7 @@ def _main() -> int:
             monitored.append(total)
             direct.append(own)
             if reference is None:  # the first step opened the session: time its two calls
-                reference = scorer.session(monitor.characterization.type)
+                reference = scorer.session(monitor.characterization)
                 time_calls(monitor.session, spent)
             else:
                 inside.append(spent[0])

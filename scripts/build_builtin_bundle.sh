@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 DATA="${1:-vlascope_out/benchmark}"
 WORKERS="${WORKERS:-2}"
 
-vlascope collect --agent scripted --tasks 0-9 --id-per-task 3 --ood-per-type 1 \
+vlascope collect --agent scripted --tasks 0-9 --id-per-task 30 --ood-per-type 10 \
     --camera-size 256 --seed 0 --workers "$WORKERS" --out "$DATA"
-vlascope train "$DATA" --out vlascope_gym/scoring/builtin --alpha 0.1
+vlascope train "$DATA" --out vlascope_gym/scoring/builtin --alpha 0.1 --select --recalibrate
 du -sh vlascope_gym/scoring/builtin

@@ -67,3 +67,20 @@ def test_demo_with_a_bundle_that_does_not_load(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()[-1]
     assert exit_info.value.code == 2 and err.startswith("vlascope demo: error: --bundle ")
     assert "`vlascope train DATA --out MODELS` writes a bundle" in err
+
+
+def test_truncation_saves_the_steps_after_each_alarm():
+    from vlascope_gym.commands.demo import saved_steps, table, truncation_summary
+
+    def record(alarm, success, T):
+        risks = [math.nan] * 9 + [0.5] * (T - 9)
+        return {"task_id": 0, "shift": "camera", "level": 3, "ood_score": 0.9,
+                "ood_type": "camera", "ood_gate": True, "risks": risks,
+                "alarm_step": alarm, "success": success, "T": T}  # fmt: skip
+
+    caught, quiet, cut = record(40, False, 220), record(None, True, 100), record(30, True, 90)
+    assert [saved_steps(r) for r in (caught, quiet, cut)] == [180, 0, 60]
+    text = truncation_summary([caught, quiet, cut])
+    assert "1 of 1 failing episodes end at their alarm (180 of 220" in text
+    assert "1 successful episode(s) would be cut short; 240 of 410 steps in all (59%)" in text
+    assert "| 180 of 220 steps | failure (220 actions) |" in table([caught])

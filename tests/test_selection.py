@@ -172,3 +172,17 @@ def test_paired_bootstrap_is_seeded_and_paired():
     assert paired_bootstrap_auc(np.ones(5), {"x": np.arange(5.0)})["x"] is None
     with pytest.raises(ValueError, match="n_boot"):
         paired_bootstrap_auc(y, {"x": good}, n_boot=3)
+
+
+@pytest.mark.parametrize("encoding", ["onehot", "proba"])
+def test_a_session_opens_from_the_characterization_itself(rollouts, encoding):
+    model = VLAScope(n_components=4, type_encoding=encoding).fit(rollouts)
+    r = rollouts[-1]
+    ood = model.characterize(r.z0)
+    whole = model.session(ood)
+    parts = model.session(ood.type, type_probs=ood.type_probs)
+    for c, h in zip(r.commands[:20], r.representations[:20], strict=True):
+        a, b = whole.update(c, h), parts.update(c, h)
+        assert a == b or (np.isnan(a) and np.isnan(b))
+    with pytest.raises(ValueError, match="not both"):
+        model.session(ood, type_probs=ood.type_probs)

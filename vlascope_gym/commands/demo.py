@@ -167,6 +167,29 @@ def run_episodes(
     return records
 
 
+def saved_steps(record: dict) -> int:
+    """Steps ``on_alarm="truncate"`` would not have simulated: the episode ends at its alarm."""
+    return 0 if record["alarm_step"] is None else record["T"] - record["alarm_step"]
+
+
+def truncation_summary(records: list[dict]) -> str:
+    """What ending every alarmed episode at its alarm would have saved, and cost."""
+    caught = [r for r in records if r["alarm_step"] is not None and not r["success"]]
+    cut = [r for r in records if r["alarm_step"] is not None and r["success"]]
+    failed = [r for r in records if not r["success"]]
+    total = sum(r["T"] for r in records)
+    saved = sum(saved_steps(r) for r in records)
+    return (
+        f"with on_alarm='truncate': {len(caught)} of {len(failed)} failing episodes end at "
+        f"their alarm ({sum(saved_steps(r) for r in caught)} of "
+        f"{sum(r['T'] for r in failed)} of their steps saved), {len(cut)} successful "
+        f"episode(s) would be cut short; {saved} of {total} steps in all "
+        f"({saved / total:.0%})"
+        if total
+        else "no steps"
+    )
+
+
 def _risk_at(record: dict, k: int) -> float | None:
     """The risk after ``k`` actions; None when the episode ended before."""
     return record["risks"][k - 1] if k <= record["T"] else None
@@ -181,7 +204,8 @@ def _fmt(value: float | None) -> str:
 def table(records: list[dict]) -> str:
     """The per-episode table (Markdown)."""
     head = ["#", "task", "shift", "ood_score", "ood_type", "gate"]
-    head += [f"risk@{k}" for k in CHECKPOINTS] + ["final risk", "alarm at", "outcome"]
+    head += [f"risk@{k}" for k in CHECKPOINTS] + ["final risk", "alarm at", "truncate saves"]
+    head += ["outcome"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for i, r in enumerate(records, start=1):
         shift = r["shift"] if r["level"] is None else f"{r['shift']} L{r['level']}"
@@ -189,7 +213,9 @@ def table(records: list[dict]) -> str:
         cells = [str(i), str(r["task_id"]), shift, f"{r['ood_score']:.3f}", r["ood_type"]]
         cells.append("open" if r["ood_gate"] else "closed")
         cells += [_fmt(_risk_at(r, k)) for k in CHECKPOINTS] + [_fmt(r["risks"][-1])]
-        cells += ["-" if r["alarm_step"] is None else str(r["alarm_step"]), outcome]
+        cells += ["-" if r["alarm_step"] is None else str(r["alarm_step"])]
+        cells += ["-" if r["alarm_step"] is None else f"{saved_steps(r)} of {r['T']} steps"]
+        cells.append(outcome)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -367,6 +393,7 @@ def run(args: argparse.Namespace) -> int:
             f"{alarm['steps'][0]}-{alarm['steps'][1]} (at most {alarm['alpha']:.0%} of "
             "successful rollouts raise it, by calibration)"
         )
+        print(truncation_summary(records))
     if not all(r["ood_gate"] for r in records):
         print(
             "gate closed: the characterizer called the input in-distribution, so no risk is "
@@ -380,6 +407,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "bundle": str(scorer.path),
         "alarm": alarm,
+        "truncation": truncation_summary(records),
         "episodes": list(map(_jsonable, records)),
     }
     (args.out / "episodes.json").write_text(json.dumps(summary, indent=2) + "\n")

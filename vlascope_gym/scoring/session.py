@@ -20,6 +20,7 @@ import numpy as np
 from scipy.linalg.blas import ddot, sdot
 
 from vlascope_gym.scoring.bounds import TrainingRanges
+from vlascope_gym.scoring.characterizer import Characterization
 from vlascope_gym.scoring.features import (
     ACTION_FEATURE_NAMES,
     ActionFeatureStream,
@@ -106,7 +107,9 @@ class RiskSession:
     The type enters as the model was fitted to read it (``params.layout.type_encoding``):
     the one-hot of ``ood_type``, or the characterizer's ``type_probs`` (a model fitted
     with ``type_encoding="proba"`` refuses a session without them). Either way it is a
-    constant of the rollout, folded into the logit's offset once, here.
+    constant of the rollout, folded into the logit's offset once, here. Passing the
+    :class:`Characterization` itself (``scorer.session(scorer.characterize(z0))``) gives
+    both and suits either model.
 
     Call :meth:`update` once per executed policy action, in order, with the decoded command
     and the representation of the forward pass that produced it. Steps count from 1; the
@@ -149,6 +152,13 @@ class RiskSession:
         ranges: TrainingRanges | None = None,
         type_probs=None,
     ) -> None:
+        if isinstance(ood_type, Characterization):  # what characterize() returned, whole
+            if type_probs is not None:
+                raise ValueError(
+                    "pass a Characterization or ood_type with type_probs, not both: the "
+                    "characterization already carries its probabilities"
+                )
+            ood_type, type_probs = ood_type.type, ood_type.type_probs
         if ood_type is not None:
             check_shift_type(ood_type)
         row = params.layout.type_row(ood_type, type_probs)

@@ -3,8 +3,10 @@
 # (scoring.load("builtin")): VLA-Scope trained, with its conformal alarm, on the built-in
 # benchmark store (the scripted agent's rollouts under the shift protocol with seed 0, as
 # in docs/benchmark/; the demo runs seed-1 episodes, which the bundle never saw). The
-# store is not committed; collecting it takes about an hour on 2 cores and resumes if
-# interrupted: run the script again.
+# store (1,000 rollouts, committed as docs/benchmark/store/) takes about 2 hours to collect
+# on 2 cores and resumes if interrupted: run the script again, or pass the committed store
+# as DATA to retrain only. Training chooses the risk predictor's PCA size and type input by
+# leave-one-task-out and folds a Platt recalibration in (about 75 s).
 #
 #   scripts/build_builtin_bundle.sh [DATA]     (DATA default: vlascope_out/benchmark)
 #   WORKERS=2 scripts/build_builtin_bundle.sh  (collection processes; default 2)

@@ -186,3 +186,15 @@ def test_a_session_opens_from_the_characterization_itself(rollouts, encoding):
         assert a == b or (np.isnan(a) and np.isnan(b))
     with pytest.raises(ValueError, match="not both"):
         model.session(ood, type_probs=ood.type_probs)
+
+
+def test_the_best_is_named_among_honest_scorers_only():
+    aucs = {
+        "vla-scope": {"10": 0.6, "30": 0.7, "60": 0.7},
+        "selected": {"10": 0.65, "30": 0.72, "60": 0.74},
+        "proba-pc16": {"10": 0.9, "30": 0.9, "60": 0.9},  # a fixed candidate: not eligible
+        "actprobe": {"10": None, "30": 0.99, "60": 0.99},  # undefined at 10: ranks last
+    }
+    assert beyond.best_scorer(aucs, ["vla-scope", "selected", "actprobe"]) == "selected"
+    with pytest.raises(ValueError, match="no eligible scorer"):
+        beyond.best_scorer(aucs, ["nothing"])

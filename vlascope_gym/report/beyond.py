@@ -277,6 +277,23 @@ def _held_out(report: CVReport, step: int) -> float | None:
 METHOD_HEADLINE = "vla-scope"
 
 
+def best_scorer(risk_auc: Mapping[str, Mapping[str, float | None]], eligible) -> str:
+    """The eligible scorer with the highest mean ROC-AUC over :data:`HEADLINE_STEPS` (one
+    with an undefined step ranks last). The grid's fixed candidates are not eligible: each
+    is an honest evaluation of its own configuration, but naming the best of them after
+    seeing the held-out tasks would select on the test set, which the nested selection
+    (``"selected"``) avoids."""
+
+    def mean_auc(name):
+        v = [risk_auc[name].get(str(k)) for k in HEADLINE_STEPS]
+        return float(np.mean(v)) if all(x is not None for x in v) else -1.0
+
+    names = [n for n in eligible if n in risk_auc]
+    if not names:
+        raise ValueError(f"no eligible scorer among {list(eligible)} has ROC-AUCs")
+    return max(names, key=mean_auc)
+
+
 def headline(
     ev, baselines: Sequence = (), *, agent: str, id_fpr_fresh_seeds: float | None = None
 ) -> tuple[dict, dict]:
@@ -286,9 +303,9 @@ def headline(
     ``risk_auc`` holds the method (``"vla-scope"``), every selection candidate, the
     selected predictor and each baseline (mean over its seeds, as its table row);
     ``risk_auc_ci95`` paired bootstrap intervals over the same resampled rollouts (a
-    baseline's from its first seed). ``best`` is the scorer with the highest mean ROC-AUC
-    over :data:`HEADLINE_STEPS`. ``early_abort`` and ``ece`` are the selected predictor's
-    (recalibrated; the method's when there is no selection).
+    baseline's from its first seed). ``best`` is :func:`best_scorer` among the method,
+    the selected predictor and the baselines. ``early_abort`` and ``ece`` are the selected
+    predictor's (recalibrated if adopted; the method's when there is no selection).
     """
     results = ev.results
     reports = {METHOD_HEADLINE: ev.method}
@@ -304,11 +321,8 @@ def headline(
         risk_auc[b.name] = {str(k): b.roc_auc_at(k)["mean"] for k in HEADLINE_STEPS}
     ci = {n: {k: e["ci95"] for k, e in d.items()} for n, d in table["scorers"].items()}
 
-    def mean_auc(n):
-        v = [x for x in risk_auc[n].values() if x is not None]
-        return float(np.mean(v)) if len(v) == len(HEADLINE_STEPS) else -1.0
-
-    best = max(risk_auc, key=mean_auc)
+    eligible = [METHOD_HEADLINE, *([SELECTED] if ev.selected is not None else [])]
+    best = best_scorer(risk_auc, eligible + [b.name for b in baselines])
     chosen = SELECTED if ev.selected is not None else METHOD_HEADLINE
     abort = beyond.get("early_abort", {}).get(SELECTED)
     if abort is None:

@@ -285,7 +285,13 @@ def headline_text(r: dict) -> str:
     h, iv = r["headline"], r["beyond"]["intervals"]
     steps = [str(k) for k in iv["steps"]]
     rows = []
-    for name, by_step in iv["scorers"].items():
+    # The method and the selected predictor first, then the baselines, then the grid's
+    # fixed candidates (for reference), whatever order the JSON kept.
+    first = ["vla-scope", "selected", *(b["name"] for b in r.get("baselines", []))]
+    order = [n for n in first if n in iv["scorers"]]
+    order += sorted(n for n in iv["scorers"] if n not in order)
+    for name in order:
+        by_step = iv["scorers"][name]
         label = f"**{name}**" if name == h["best"] else name
         diff = [by_step[k].get("minus_reference_ci95") for k in steps]
         rows.append(
@@ -313,9 +319,9 @@ def headline_text(r: dict) -> str:
         f"tasks' shifted rollouts, paired bootstrap 95 % intervals over rollouts "
         f"({iv['n_boot']} resamples shared by every scorer; a baseline's from its first "
         f"seed); the last column is the interval of each scorer's AUC minus VLA-Scope's. "
-        f"Best (mean over the steps): **{h['best']}**.\n\n"
-        + table
-        + f'\n\nEarly abort (`on_alarm="truncate"`) with the '
+        f"Best (mean over the steps, among the method, the selected predictor and the "
+        f"baselines; the grid's fixed candidates are listed for reference): "
+        f"**{h['best']}**.\n\n" + table + f'\n\nEarly abort (`on_alarm="truncate"`) with the '
         f"{iv['early_abort_scorer']} predictor, each held-out task's conformal threshold "
         "calibrated on the other tasks' successes:\n\n"
         + abort_table

@@ -198,3 +198,41 @@ def test_the_best_is_named_among_honest_scorers_only():
     assert beyond.best_scorer(aucs, ["vla-scope", "selected", "actprobe"]) == "selected"
     with pytest.raises(ValueError, match="no eligible scorer"):
         beyond.best_scorer(aucs, ["nothing"])
+
+
+def test_the_evaluation_reports_the_selected_predictor_and_the_headline():
+    from vlascope_gym.report import evaluation
+
+    rollouts = make_synthetic_rollouts(
+        n_tasks=4, n_id=4, n_ood=6, d_model=8, d_h=16, budget=120, seed=2, shift_strength=2.0
+    ).materialize()
+    ev = evaluation.run_evaluation(rollouts, VLAScope(n_components=4), alpha=0.2)
+    b = ev.results["beyond"]
+    assert set(b["choices"]) == {"0", "1", "2", "3"} and ev.selected is not None
+    rel = b["calibration"]["reliability"]["selected"]
+    active = [p for p in ev.selected.predictions if p.is_ood and p.T > 60]
+    assert rel["step"] == 60 and sum(rel["bin_counts"]) == len(active)
+    ev.results["data"] = {"n_rollouts": len(rollouts)}
+    head, intervals = beyond.headline(ev, agent="synthetic")
+    assert set(head) == {
+        "rollouts", "agent", "risk_auc", "risk_auc_ci95", "best", "early_abort", "ece",
+        "ood_auc", "type_accuracy", "ood_tpr_by_type", "id_fpr_fresh_seeds",
+    }  # fmt: skip
+    assert head["best"] in ("vla-scope", "selected")
+    assert set(head["early_abort"]) == {"0.05", "0.1", "0.2"}
+    assert head["risk_auc"]["selected"]["60"] == pytest.approx(held_out_auc(ev.selected, 60))
+    lo, hi = head["risk_auc_ci95"]["vla-scope"]["30"]
+    assert lo <= head["risk_auc"]["vla-scope"]["30"] <= hi
+    assert intervals["reference"] == "vla-scope"
+
+
+def test_selection_ranks_on_the_steps_every_candidate_can_be_judged_at(grid):
+    # Budget 80: every success ends before step 60, so no AUC is defined there.
+    short = make_synthetic_rollouts(
+        n_tasks=4, n_id=4, n_ood=6, d_model=8, d_h=16, budget=80, seed=2, shift_strength=2.0
+    ).materialize()
+    choice = select_variant(short, grid, steps=(10, 30, 60))
+    assert choice.steps_used == (10, 30)
+    assert all(d[60] is None for d in choice.by_step.values())
+    means = {n: np.mean([d[10], d[30]]) for n, d in choice.by_step.items()}
+    assert choice.best == max(means, key=means.get)

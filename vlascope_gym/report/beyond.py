@@ -19,6 +19,7 @@ from vlascope_gym.scoring.validation import CVReport
 
 HEADLINE_STEPS: tuple[int, ...] = (10, 30, 60)
 ABORT_ALPHAS: tuple[float, ...] = (0.05, 0.1, 0.2)
+RELIABILITY_STEP = 60
 N_BOOT = 2000
 
 
@@ -168,6 +169,29 @@ def expected_calibration_error(y: np.ndarray, s: np.ndarray, n_bins: int = 10) -
     return float(ece)
 
 
+def reliability_curve(report: CVReport, step: int) -> dict | None:
+    """The reliability curve of the held-out risks at ``step`` (shifted rollouts active
+    there, ten equal-width bins, empty ones left out); None with a single outcome."""
+    from sklearn.calibration import calibration_curve
+
+    active = [p for p in report.predictions if p.is_ood and p.T > step]
+    if len({p.label for p in active}) != 2:
+        return None
+    y = np.array([p.label for p in active])
+    s = np.array([p.risk_at(step) for p in active])
+    edges = np.linspace(0.0, 1.0, 11)
+    frac_pos, mean_pred = calibration_curve(y, s, n_bins=10, strategy="uniform")
+    counts = np.histogram(s, bins=edges)[0]
+    return {
+        "step": step,
+        "mean_predicted": mean_pred.tolist(),
+        "fraction_failed": frac_pos.tolist(),
+        "bin_counts": counts.tolist(),
+        "bin_edges": edges.tolist(),
+        "brier": float(np.mean((s - y) ** 2)),
+    }
+
+
 def calibration(report: CVReport, steps: Sequence[int] = (30, 60)) -> dict:
     """ECE at ``steps`` of the held-out risks (shifted rollouts active there)."""
     out = {}
@@ -258,6 +282,10 @@ def beyond_section(
                 "before": calibration(selected),
                 "after": calibration(calibrated),
                 "auc_after": auc_after,
+                "reliability": {
+                    "selected": reliability_curve(selected, RELIABILITY_STEP),
+                    "recalibrated": reliability_curve(calibrated, RELIABILITY_STEP),
+                },
             },
             "early_abort": {
                 method_name: early_abort(first, steps=alarm_steps),

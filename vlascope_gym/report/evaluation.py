@@ -377,8 +377,6 @@ def _hash(rollout_id: str) -> str:
 
 def curves(report: CVReport) -> dict:
     """The data behind the plots that is not a table already."""
-    from sklearn.calibration import calibration_curve
-
     ood = [p for p in report.predictions if p.is_ood]
     last = max((p.T - 1 for p in ood), default=report.k_min)
     by_step = [report.risk_at(k) for k in range(report.k_min, last + 1)]
@@ -399,22 +397,6 @@ def curves(report: CVReport) -> dict:
                         "risks": [None if not np.isfinite(x) else float(x) for x in p.risks],
                     }
                 )
-    active = [p for p in ood if p.T > ABLATION_STEP]
-    reliability = None
-    if len({p.label for p in active}) == 2:
-        y = np.array([p.label for p in active])
-        s = np.array([p.risk_at(ABLATION_STEP) for p in active])
-        edges = np.linspace(0.0, 1.0, 11)
-        frac_pos, mean_pred = calibration_curve(y, s, n_bins=10, strategy="uniform")
-        counts = np.histogram(s, bins=edges)[0]
-        reliability = {
-            "step": ABLATION_STEP,
-            "mean_predicted": mean_pred.tolist(),
-            "fraction_failed": frac_pos.tolist(),
-            "bin_counts": counts.tolist(),
-            "bin_edges": edges.tolist(),
-            "brier": float(np.mean((s - y) ** 2)),
-        }
     return {
         "roc_auc_by_step": {
             "steps": [r["step"] for r in by_step],
@@ -423,7 +405,7 @@ def curves(report: CVReport) -> dict:
             "n_failure": [r["n_failure"] for r in by_step],
         },
         "examples": examples,
-        "reliability": reliability,
+        "reliability": beyond.reliability_curve(report, ABLATION_STEP),
     }
 
 

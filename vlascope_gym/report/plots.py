@@ -138,11 +138,23 @@ def reliability(results: dict, path: Path) -> Path:
         2, 1, figsize=(5, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
     )
     ax.plot([0, 1], [0, 1], color="0.6", lw=0.8, ls="--", label="perfectly calibrated")
+    cal = (results.get("beyond") or {}).get("calibration", {}).get("reliability", {})
+    for key, label in (
+        ("selected", "selected"),
+        ("recalibrated", "selected, Platt (cross-fitted)"),
+    ):
+        other = cal.get(key)
+        if other is not None:
+            ax.plot(other["mean_predicted"], other["fraction_failed"], marker=".", label=label)
     if rel is not None:
         ax.plot(rel["mean_predicted"], rel["fraction_failed"], marker="o", label="VLA-Scope")
         edges = np.array(rel["bin_edges"])
         ax2.bar(edges[:-1], rel["bin_counts"], width=np.diff(edges), align="edge", color="0.5")
-        ax.set_title(f"Reliability at step {rel['step']} (Brier {rel['brier']:.3f})")
+        ax.set_title(
+            f"Reliability at step {rel['step']} (VLA-Scope: Brier {rel['brier']:.3f}, "
+            "its risks below)",
+            fontsize=10,
+        )
     else:
         ax.set_title("Reliability: undefined (one outcome at step 60)")
     ax.set(ylabel="fraction that failed", xlim=(0, 1), ylim=(0, 1))

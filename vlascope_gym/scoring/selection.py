@@ -91,33 +91,41 @@ class Selection:
     Attributes:
         best: the chosen candidate's name (ties: the first in the grid's order).
         by_step: every candidate's held-out ROC-AUC at each selection step.
-        scores: their means (None where some step is undefined).
+        scores: their means over ``steps_used``.
+        steps_used: the selection steps where every candidate's ROC-AUC is defined.
     """
 
     best: str
     by_step: dict[str, dict[int, float | None]]
-    scores: dict[str, float | None]
+    scores: dict[str, float]
+    steps_used: tuple[int, ...] = ()
 
     def to_dict(self) -> dict:
         return {
             "best": self.best,
+            "steps_used": list(self.steps_used),
             "scores": dict(self.scores),
             "by_step": {n: {str(k): v for k, v in d.items()} for n, d in self.by_step.items()},
         }
 
 
 def rank_reports(reports: Mapping[str, CVReport], steps: Sequence[int]) -> Selection:
-    """The :class:`Selection` among candidates' leave-one-task-out reports."""
+    """The :class:`Selection` among candidates' leave-one-task-out reports.
+
+    Candidates are ranked by their mean ROC-AUC over the steps where every candidate has
+    one (a step is undefined for all alike when no failure or no success is still active
+    there); a ValueError when no step is defined for all.
+    """
     by_step = {n: {k: held_out_auc(r, k) for k in steps} for n, r in reports.items()}
-    scores = {
-        n: (None if any(v is None for v in d.values()) else float(np.mean(list(d.values()))))
-        for n, d in by_step.items()
-    }
-    ranked = [n for n in reports if scores[n] is not None]
-    if not ranked:
-        raise ValueError(f"no candidate has a defined held-out ROC-AUC at steps {list(steps)}")
-    best = max(ranked, key=lambda n: scores[n])  # max keeps the first of equals
-    return Selection(best, by_step, scores)
+    common = [k for k in steps if all(d[k] is not None for d in by_step.values())]
+    if not common:
+        raise ValueError(
+            f"no step of {list(steps)} has a defined held-out ROC-AUC for every candidate "
+            "(too few failures or successes still active there)"
+        )
+    scores = {n: float(np.mean([d[k] for k in common])) for n, d in by_step.items()}
+    best = max(reports, key=lambda n: scores[n])  # max keeps the first of equals
+    return Selection(best, by_step, scores, tuple(common))
 
 
 def _check_steps(steps) -> tuple[int, ...]:

@@ -70,7 +70,11 @@ def run(args: argparse.Namespace) -> int:
     from vlascope_gym.commands.store_checks import InputError
     from vlascope_gym.scoring.conformal import calibrate_alarm, cross_conformal_rates
     from vlascope_gym.scoring.export import holds_bundle
-    from vlascope_gym.scoring.recalibration import fit_platt, fold_into
+    from vlascope_gym.scoring.recalibration import (
+        fit_platt,
+        fold_into,
+        recalibrate_prediction,
+    )
     from vlascope_gym.scoring.selection import SELECTION_STEPS, default_grid, rank_reports
     from vlascope_gym.scoring.validation import cross_validate_variants
 
@@ -119,14 +123,8 @@ def run(args: argparse.Namespace) -> int:
             stages.close()
             return s.fail(f"--recalibrate: {err}")
         fold_into(fitted, platt)
-        cv = dataclasses.replace(
-            cv,
-            predictions=[
-                p if p.risks is None else dataclasses.replace(p, risks=platt.transform(p.risks))
-                for p in cv.predictions
-            ],
-            _cache={},
-        )
+        calibrated = [recalibrate_prediction(p, platt) for p in cv.predictions]
+        cv = dataclasses.replace(cv, predictions=calibrated, _cache={})
         metadata["recalibration"] = fitted.recalibration_
 
     try:

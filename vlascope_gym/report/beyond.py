@@ -9,12 +9,19 @@ inner cross-validations of :func:`~vlascope_gym.scoring.selection.nested_selecti
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from vlascope_gym.scoring.conformal import ConformalThreshold, alarm_scores
-from vlascope_gym.scoring.metrics import paired_bootstrap_auc, paired_bootstrap_difference
+from vlascope_gym.scoring.metrics import (
+    paired_bootstrap_auc,
+    paired_bootstrap_difference,
+    roc_auc,
+)
+from vlascope_gym.scoring.recalibration import fit_platt, recalibrate_prediction
+from vlascope_gym.scoring.selection import SELECTION_STEPS, held_out_auc, nested_selection
 from vlascope_gym.scoring.validation import CVReport
 
 HEADLINE_STEPS: tuple[int, ...] = (10, 30, 60)
@@ -79,8 +86,6 @@ def interval_table(
 
 
 def _auc(y, s) -> float | None:
-    from vlascope_gym.scoring.metrics import roc_auc
-
     return roc_auc(y, s) if np.isfinite(s).all() else None
 
 
@@ -207,18 +212,14 @@ def recalibrated(report: CVReport) -> tuple[CVReport, dict]:
     held-out predictions (what a bundle recalibrated on its training store's
     leave-one-task-out predictions would do on a new task). Returns the new report and
     each task's ``(a, b)``."""
-    import dataclasses
-
-    from vlascope_gym.scoring.recalibration import fit_platt
-
     tasks = sorted({p.task_id for p in report.predictions})
     params, out = {}, list(report.predictions)
     for task in tasks:
         platt = fit_platt([p for p in report.predictions if p.task_id != task], report.k_min)
         params[str(task)] = [platt.a_, platt.b_]
         for i, p in enumerate(report.predictions):
-            if p.task_id == task and p.risks is not None:
-                out[i] = dataclasses.replace(p, risks=platt.transform(p.risks))
+            if p.task_id == task:
+                out[i] = recalibrate_prediction(p, platt)
     return dataclasses.replace(report, predictions=out, _cache={}), params
 
 
@@ -243,13 +244,11 @@ def beyond_section(
     report (recalibrated, cross-fitted, if that lowers no step's ROC-AUC), or None where
     the store has fewer than four tasks (an inner leave-one-task-out needs three).
     """
-    from vlascope_gym.scoring.selection import SELECTION_STEPS, nested_selection
-
     first = reports[method_name]
     tasks = sorted({p.task_id for p in first.predictions})
     section: dict = {
         "candidates": {
-            n: {str(k): _held_out(reports[n], k) for k in SELECTION_STEPS} for n in grid
+            n: {str(k): held_out_auc(reports[n], k) for k in SELECTION_STEPS} for n in grid
         },
         "selection_steps": list(SELECTION_STEPS),
     }
@@ -263,8 +262,8 @@ def beyond_section(
         rollouts, grid, reports, steps=SELECTION_STEPS, n_jobs=n_jobs, progress=progress
     )
     calibrated, platt = recalibrated(selected)
-    raw_auc = {str(k): _held_out(selected, k) for k in SELECTION_STEPS}
-    auc_after = {str(k): _held_out(calibrated, k) for k in SELECTION_STEPS}
+    raw_auc = {str(k): held_out_auc(selected, k) for k in SELECTION_STEPS}
+    auc_after = {str(k): held_out_auc(calibrated, k) for k in SELECTION_STEPS}
     # Adopted only if no step's AUC drops: one Platt map per task is monotone within the
     # task, but pooling tasks recalibrated differently can reorder rollouts across them.
     adopted = all(
@@ -294,12 +293,6 @@ def beyond_section(
         }
     )
     return section, chosen
-
-
-def _held_out(report: CVReport, step: int) -> float | None:
-    from vlascope_gym.scoring.selection import held_out_auc
-
-    return held_out_auc(report, step)
 
 
 METHOD_HEADLINE = "vla-scope"

@@ -21,6 +21,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -95,6 +96,14 @@ def prefix_training_set(predictions: Sequence, k_min: int):
     if not R:
         raise ValueError(f"no shifted rollout with risks beyond k_min = {k_min}")
     return np.concatenate(R), np.concatenate(Y), np.concatenate(W)
+
+
+def recalibrate_prediction(prediction, platt: PlattScaling):
+    """A held-out prediction (``CVReport.predictions`` entry) with its risks through
+    ``platt``; one without risks unchanged."""
+    if prediction.risks is None:
+        return prediction
+    return dataclasses.replace(prediction, risks=platt.transform(prediction.risks))
 
 
 def fit_platt(predictions: Sequence, k_min: int) -> PlattScaling:

@@ -6,7 +6,8 @@ heavy stacks (the simulator, torch, scikit-learn, h5py) only inside ``run``, so 
 the parsers (``vlascope --help``) stays light; :mod:`vlascope_gym.cli` wires them up.
 Shared parts: :mod:`~vlascope_gym.commands.options` (argument types),
 :mod:`~vlascope_gym.commands.fitting` and :mod:`~vlascope_gym.commands.store_checks`
-(what ``train`` and ``evaluate`` share), :mod:`~vlascope_gym.commands.baseline_options`
+(what ``train`` and ``evaluate`` share), :mod:`~vlascope_gym.commands.recording` (what
+``collect`` and ``demos`` share), :mod:`~vlascope_gym.commands.baseline_options`
 (``evaluate --baselines``).
 """
 

@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
                 '(or pip install -e ".[ray]" in a checkout)'
             )
 
-    from vlascope_gym.data.errors import StoreMismatchError
+    from vlascope_gym.commands.recording import finish, record
     from vlascope_gym.perturb import ShiftSampler
     from vlascope_gym.runs.collection import collect, rollout_id, summary_table
 
@@ -152,25 +152,25 @@ def run(args: argparse.Namespace) -> int:
         f"in-distribution + {len(args.types)} shift type(s) x {args.ood_per_type})){shard_note}; "
         f"agent {args.agent}; {args.workers} {where}; store {args.out}"
     )
-    try:
-        result = collect(
-            protocol,
-            args.out,
-            agent=args.agent,
-            checkpoint=args.checkpoint,
-            unnorm_key=args.unnorm_key,
-            trust_remote_code=args.trust_remote_code,
-            **scene_kwargs(args),
-            workers=args.workers,
-            shard=args.shard,
-            limit=args.limit,
-            record_frames=args.frames,
-            ray=args.ray,
-            gpus_per_worker=args.gpus_per_worker,
-            attempts=args.attempts,
-        )
-    except (StoreMismatchError, ValueError) as err:
-        print(f"vlascope collect: {err}")
+    result = record(
+        "collect",
+        collect,
+        protocol,
+        args.out,
+        agent=args.agent,
+        checkpoint=args.checkpoint,
+        unnorm_key=args.unnorm_key,
+        trust_remote_code=args.trust_remote_code,
+        **scene_kwargs(args),
+        workers=args.workers,
+        shard=args.shard,
+        limit=args.limit,
+        record_frames=args.frames,
+        ray=args.ray,
+        gpus_per_worker=args.gpus_per_worker,
+        attempts=args.attempts,
+    )
+    if result is None:
         return 2
     print(
         f"\n{result.already} already stored, {len(result.recorded)} recorded now, "
@@ -179,6 +179,5 @@ def run(args: argparse.Namespace) -> int:
     for spec, reason in result.failed:
         print(f"failed: {rollout_id(spec)} ({spec}): {reason}")
     print(summary_table(result.out, result.planned))
-    state = "complete" if result.complete else "incomplete: run the same command again to resume"
-    print(f"\nstore: {result.out.resolve()} ({state})")
-    return 0 if result.complete else 1
+    print()
+    return finish(result)

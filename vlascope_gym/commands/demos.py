@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vlascope_gym.commands import UsageError
-    from vlascope_gym.data.errors import StoreMismatchError
+    from vlascope_gym.commands.recording import finish, record
     from vlascope_gym.runs.demos import DemoProtocol, demo_summary, record_demos
 
     init_states = args.init_states
@@ -75,17 +75,17 @@ def run(args: argparse.Namespace) -> int:
         f"{len(init_states)} initial states; {unseen} per task left unseen); oracle; "
         f"{args.workers} worker(s); store {args.out}"
     )
-    try:
-        result = record_demos(
-            protocol,
-            args.out,
-            gain=args.gain,
-            workers=args.workers,
-            limit=args.limit,
-            **options.scene_kwargs(args),
-        )
-    except (StoreMismatchError, ValueError) as err:
-        print(f"vlascope demos: {err}")
+    result = record(
+        "demos",
+        record_demos,
+        protocol,
+        args.out,
+        gain=args.gain,
+        workers=args.workers,
+        limit=args.limit,
+        **options.scene_kwargs(args),
+    )
+    if result is None:
         return 2
     summary = demo_summary(result.out, result.planned)
     print(f"\n{result.already} already stored, {len(result.recorded)} recorded now")
@@ -95,6 +95,4 @@ def run(args: argparse.Namespace) -> int:
         f"steps); dropped {sum(summary.dropped.values())} failed ones (left in the store, "
         "marked failed; `vlascope bc` skips them)"
     )
-    state = "complete" if result.complete else "incomplete: run the same command again to resume"
-    print(f"store: {result.out.resolve()} ({state})")
-    return 0 if result.complete else 1
+    return finish(result)

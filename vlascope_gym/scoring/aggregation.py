@@ -136,7 +136,9 @@ class CumulativeMean(RepresentationStream):
     def update(self, h) -> None:
         # RepresentationStream.update with _combine written in: the session's default path.
         out = self._previous
-        if type(h) is np.ndarray and h.dtype.char == "f":  # float32 (== np.float32: 0.2 us)
+        if not self.n:  # the first total is h itself (0 + h, exactly), read at step k_min
+            np.copyto(out, h)
+        elif type(h) is np.ndarray and h.dtype.char == "f":  # float32 (== np.float32: 0.2 us)
             # NumPy's mixed float32 + float64 add casts through a buffer: a third slower than
             # the exact float64 copy and one BLAS add (total + h either way, bit for bit).
             np.copyto(out, h)

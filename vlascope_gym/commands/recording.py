@@ -1,0 +1,31 @@
+"""What the commands that record episodes into a resumable store share (``collect`` and
+``demos``): running the recording with a store that does not match reported as an error
+instead of a traceback, and the closing line that says whether the store is complete."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["finish", "record"]
+
+
+def record(command: str, job: Callable[..., Any], /, *args, **kwargs) -> Any | None:
+    """``job(*args, **kwargs)``; None after printing ``vlascope COMMAND: why`` when the store
+    belongs to another protocol or the job rejects an argument (exit status 2 for the
+    caller). The store is left as it was: the jobs check before they write."""
+    from vlascope_gym.data.errors import StoreMismatchError
+
+    try:
+        return job(*args, **kwargs)
+    except (StoreMismatchError, ValueError) as err:
+        print(f"vlascope {command}: {err}")
+        return None
+
+
+def finish(result) -> int:
+    """Print where the store is and whether it is complete; the command's exit status (0
+    complete, 1 if a rerun of the same command has episodes left to record)."""
+    state = "complete" if result.complete else "incomplete: run the same command again to resume"
+    print(f"store: {result.out.resolve()} ({state})")
+    return 0 if result.complete else 1

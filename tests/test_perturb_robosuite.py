@@ -7,7 +7,6 @@ restore is what brings the defaults back) with a Dict observation.
 
 from __future__ import annotations
 
-import gc
 import json
 import pickle
 
@@ -18,6 +17,7 @@ robosuite = pytest.importorskip("robosuite")
 from robosuite.wrappers import GymWrapper  # noqa: E402
 
 from vlascope_gym.envs.hooks import scene_host  # noqa: E402
+from vlascope_gym.envs.rendering import free_in_own_context  # noqa: E402
 from vlascope_gym.perturb import CameraShift, LightShift, make_shift  # noqa: E402
 from vlascope_gym.perturb.robot import arm_joints  # noqa: E402
 
@@ -67,17 +67,10 @@ def _arm_qpos(env) -> np.ndarray:
 
 
 @pytest.fixture(scope="module", autouse=True)
-def no_collection_while_rendering():
-    """robosuite's render context frees its GL objects in its ``__del__`` without making its
-    own context current: an env another test dropped without closing, collected while one
-    of these envs' contexts is current, deletes that context's buffers and textures by id,
-    and its frames come out as garbage (seen under pytest-xdist; `gc.collect()` after
-    dropping an unclosed Lift turned a Stack env's next frame 205 grey levels away). So the
-    garbage goes first, and no collection runs while these envs render."""
-    gc.collect()
-    gc.disable()
-    yield
-    gc.enable()
+def contexts_free_their_own_gl_objects():
+    """These envs are robosuite's own, made before any shift wraps them: install the guard
+    that the shifts install (see tests/test_render_contexts.py) before the first one."""
+    free_in_own_context()
 
 
 @pytest.fixture(scope="module")

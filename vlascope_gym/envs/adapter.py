@@ -27,6 +27,7 @@ from gymnasium.error import ResetNeeded
 from robosuite.utils import transform_utils
 
 from vlascope_gym.envs.hooks import SceneHookHost
+from vlascope_gym.envs.rendering import free_in_own_context
 
 __all__ = [
     "RobosuiteGymEnv",
@@ -170,6 +171,8 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
     ):
         check_render_args(camera_size, wrist_image, render_mode, settle_steps, max_steps)
         self._check_instruction(instruction)
+        # Its render contexts must not free another env's GL objects when deleted.
+        free_in_own_context()
         if getattr(suite_env, "hard_reset", False):
             raise ValueError(
                 "the robosuite env must be built with hard_reset=False: a hard reset rebuilds "

@@ -13,6 +13,12 @@ The GL backend is MuJoCo's ``MUJOCO_GL`` (``egl`` unless the caller set it, see
 ``LP_NUM_THREADS`` threads (default: every core). :func:`set_gl_threads` gives each of
 several worker processes its share of the cores, unless the user chose a number.
 
+robosuite's render context frees its GL objects (buffers, textures) when it is deleted, in
+whichever GL context is current then; with several envs in one process that is often another
+env's, whose frames then come out as garbage from that moment on (an env dropped without
+``close()`` and collected later is enough). :func:`free_in_own_context` makes robosuite's
+contexts switch to their own GL context first.
+
 Example:
     >>> from vlascope_gym.envs.rendering import shadow_size
     >>> shadow_size(256), shadow_size(64), shadow_size(2048)
@@ -26,6 +32,7 @@ import xml.etree.ElementTree as ET
 
 __all__ = [
     "OFFSCREEN_SAMPLES",
+    "free_in_own_context",
     "render_settings_xml",
     "scene_xml",
     "set_gl_threads",
@@ -120,3 +127,35 @@ def set_gl_threads(workers: int) -> int | None:
     threads = max(1, cores // max(1, int(workers)))
     os.environ["LP_NUM_THREADS"] = str(threads)
     return threads
+
+
+def free_in_own_context() -> None:
+    """Make every robosuite render context free its GL objects in its own GL context when it
+    is deleted, not in whichever one is current (robosuite's ``MjRenderContext.__del__``
+    makes no context current before ``con.free()``).
+
+    Measured without it: a 64 px LIBERO-Spatial env dropped unclosed while a second env's
+    context was current, then collected, left the second env's frames 117 grey levels per
+    pixel away from what it drew before, for the rest of its life; a robosuite Lift dropped
+    the same way, 150. A hard reset of a robosuite env deletes its context too, and old
+    contexts can outlive their env in reference cycles, so the fix is on the class: its
+    ``__del__`` makes the context current first, then does what it did. The project's envs
+    and every robosuite env a shift wraps call this (once per process; again is free).
+    """
+    from robosuite.utils.binding_utils import MjRenderContext
+
+    if getattr(MjRenderContext, "frees_in_own_context", False):
+        return
+    release = MjRenderContext.__del__
+
+    def __del__(self) -> None:
+        gl_ctx = getattr(self, "gl_ctx", None)
+        if gl_ctx is not None:
+            try:
+                gl_ctx.make_current()
+            except Exception:  # at interpreter exit the GL library may be gone already
+                pass
+        release(self)
+
+    MjRenderContext.__del__ = __del__
+    MjRenderContext.frees_in_own_context = True

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 robosuite = pytest.importorskip("robosuite")
+from env_helpers import robosuite_camera_env  # noqa: E402
 from robosuite.wrappers import GymWrapper  # noqa: E402
 
 from vlascope_gym.envs.hooks import scene_host  # noqa: E402
@@ -28,18 +29,7 @@ SCENE = ("background", "camera", "light", "robot")
 
 def _make(task: str, **kwargs) -> GymWrapper:
     flatten = kwargs.pop("flatten_obs", True)
-    suite = robosuite.make(
-        task,
-        robots="Panda",
-        has_renderer=False,
-        has_offscreen_renderer=True,
-        use_camera_obs=True,
-        camera_names="agentview",
-        camera_heights=SIZE,
-        camera_widths=SIZE,
-        **kwargs,
-    )
-    return GymWrapper(suite, flatten_obs=flatten)
+    return GymWrapper(robosuite_camera_env(task, SIZE, **kwargs), flatten_obs=flatten)
 
 
 def _reset(env, seed: int = SEED):

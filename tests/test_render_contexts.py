@@ -14,6 +14,7 @@ import gc
 import gymnasium as gym
 import numpy as np
 import pytest
+from env_helpers import robosuite_camera_env
 
 import vlascope_gym  # noqa: F401  (registers the env id)
 from vlascope_gym.envs.rendering import free_in_own_context
@@ -59,22 +60,13 @@ def test_closing_an_env_leaves_the_others_frames_as_they_were(watched):
 
 
 def test_a_shifted_robosuite_env_dropped_unclosed_leaves_the_others_frames(watched):
-    robosuite = pytest.importorskip("robosuite")
+    pytest.importorskip("robosuite")
     from robosuite.wrappers import GymWrapper
 
     from vlascope_gym.perturb import LightShift
 
     env, frame = watched
-    suite = robosuite.make(
-        "Lift",
-        robots="Panda",
-        has_renderer=False,
-        has_offscreen_renderer=True,
-        use_camera_obs=True,
-        camera_names="agentview",
-        camera_heights=SIZE,
-        camera_widths=SIZE,
-    )
+    suite = robosuite_camera_env("Lift", SIZE)
     lift = LightShift(GymWrapper(suite), level=2)
     lift.reset(seed=0)  # a hard reset: robosuite deletes its context and makes another
     _frame(env)

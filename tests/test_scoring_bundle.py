@@ -94,9 +94,21 @@ def proba_bundle(proba_model, tmp_path_factory):
     return proba_model.export(tmp_path_factory.mktemp("bundle") / "proba")
 
 
-@pytest.mark.parametrize("encoding", ["onehot", "proba"])
+@pytest.fixture(scope="module")
+def joint_model(rollouts):
+    return VLAScope(n_components=6, type_encoding="joint").fit(
+        [r for r in rollouts if r.task_id != 2]
+    )
+
+
+@pytest.fixture(scope="module")
+def joint_bundle(joint_model, tmp_path_factory):
+    return joint_model.export(tmp_path_factory.mktemp("bundle") / "joint")
+
+
+@pytest.mark.parametrize("encoding", ["onehot", "proba", "joint"])
 def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(encoding, request, held_out):
-    prefix = "" if encoding == "onehot" else "proba_"
+    prefix = "" if encoding == "onehot" else f"{encoding}_"
     model = request.getfixturevalue(prefix + "model")
     scorer = load(request.getfixturevalue(prefix + "bundle"))
     assert scorer.risk_params.layout.type_encoding == encoding
@@ -111,15 +123,17 @@ def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(encoding, request, 
         )
         if not r.is_ood or r.T <= 10:
             continue
-        session = scorer.session(theirs.type, type_probs=theirs.type_probs)
+        session = scorer.session(theirs.type, type_probs=theirs.type_probs, ood_score=theirs.score)
         steps = zip(r.commands, r.representations, strict=True)
         streamed = np.array([session.update(c, h) for c, h in steps])[9:]
         features = model.risk_params_.features
-        row = features.layout.type_row(theirs.type, theirs.type_probs)
+        row = features.layout.type_row(theirs.type, theirs.type_probs, theirs.score)
         if encoding == "onehot":
             assert row.tolist() == [float(t == theirs.type) for t in SHIFT_TYPES]
-        else:
+        elif encoding == "proba":
             assert 0 < row.max() < 1 and abs(row.sum() - 1) < 1e-9
+        else:  # p(type) * d(z0): sums to the OOD score
+            assert 0 < row.max() < 1 and abs(row.sum() - theirs.score) < 1e-9
         raw = np.stack(
             [features.raw_row(row, r.commands[:k], r.representations) for k in range(10, r.T + 1)]
         )

@@ -43,7 +43,7 @@ def outer(rollouts, grid):
 
 def test_the_grid_varies_only_the_risk_predictor():
     grid = candidate_grid(VLAScope(C=0.5), n_components=(8, 32))
-    assert list(grid) == ["onehot-pc8", "onehot-pc32", "proba-pc8", "proba-pc32"]
+    assert list(grid) == [f"{e}-pc{n}" for e in ("onehot", "proba", "joint") for n in (8, 32)]
     assert grid["proba-pc8"].get_params() == {
         **VLAScope(C=0.5).get_params(),
         "n_components": 8,
@@ -81,6 +81,41 @@ def test_a_proba_session_needs_valid_probabilities(rollouts):
     ra = [a.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
     rb = [b.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
     assert not np.allclose(ra[9:], rb[9:])
+
+
+def test_a_joint_session_needs_a_valid_ood_score(rollouts):
+    model = VLAScope(n_components=4, type_encoding="joint").fit(rollouts)
+    ood = model.characterize(rollouts[-1].z0)
+    with pytest.raises(ValueError, match="pass type_probs and ood_score"):
+        model.session(ood.type, type_probs=ood.type_probs)
+    for bad in (1.5, -0.1, np.nan, np.inf, "high"):
+        with pytest.raises(ValueError, match=r"ood_score must be a number in \[0, 1\]"):
+            model.session(ood.type, type_probs=ood.type_probs, ood_score=bad)
+    # The further from the training distribution, the more the type weighs: two scores,
+    # two different risks from the same steps.
+    r = rollouts[-1]
+    a = model.session(ood.type, type_probs=ood.type_probs, ood_score=0.1)
+    b = model.session(ood.type, type_probs=ood.type_probs, ood_score=0.9)
+    ra = [a.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    rb = [b.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    assert not np.allclose(ra[9:], rb[9:])
+
+
+def test_a_joint_model_trains_on_held_out_ood_scores(rollouts):
+    """The risk model's training rows carry each training task's OOD scores from the
+    detector fitted without it, never the fitted detector's own (over-confident) ones."""
+    model = VLAScope(n_components=4, type_encoding="joint")
+    from vlascope_gym.scoring.prepared import PreparedRollouts
+
+    prep = PreparedRollouts.build(rollouts, k_min=10, aggregations=[], n_pca_prefixes=2)
+    idx = np.arange(len(prep))
+    ood, info = model._fit_characterizer(prep, idx, {}, with_scores=True)
+    assert info.shape == (len(ood), 8) and np.isfinite(info[:, 7]).all()
+    own = model.ood_classifier_.predict_proba(prep.z0_rows(ood))[:, 1]
+    assert not np.allclose(info[:, 7], own)
+    _, plain = model._fit_characterizer(prep, idx, {}, with_scores=False)
+    assert np.isnan(plain[:, 7]).all()
+    np.testing.assert_array_equal(plain[:, :7], info[:, :7])
 
 
 def test_a_onehot_model_gives_the_papers_risks_with_or_without_probabilities(rollouts):
@@ -174,13 +209,13 @@ def test_paired_bootstrap_is_seeded_and_paired():
         paired_bootstrap_auc(y, {"x": good}, n_boot=3)
 
 
-@pytest.mark.parametrize("encoding", ["onehot", "proba"])
+@pytest.mark.parametrize("encoding", ["onehot", "proba", "joint"])
 def test_a_session_opens_from_the_characterization_itself(rollouts, encoding):
     model = VLAScope(n_components=4, type_encoding=encoding).fit(rollouts)
     r = rollouts[-1]
     ood = model.characterize(r.z0)
     whole = model.session(ood)
-    parts = model.session(ood.type, type_probs=ood.type_probs)
+    parts = model.session(ood.type, type_probs=ood.type_probs, ood_score=ood.score)
     for c, h in zip(r.commands[:20], r.representations[:20], strict=True):
         a, b = whole.update(c, h), parts.update(c, h)
         assert a == b or (np.isnan(a) and np.isnan(b))

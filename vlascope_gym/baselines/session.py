@@ -62,9 +62,16 @@ class MethodScorer:
         self.model = model
 
     def session(
-        self, *, instruction: str | None = None, ood_type: str | None = None, type_probs=None
+        self,
+        *,
+        instruction: str | None = None,
+        ood_type: str | None = None,
+        type_probs=None,
+        ood_score=None,
     ):
-        return _MethodSession(self.model.session(ood_type, type_probs=type_probs))
+        return _MethodSession(
+            self.model.session(ood_type, type_probs=type_probs, ood_score=ood_score)
+        )
 
 
 class _MethodSession:

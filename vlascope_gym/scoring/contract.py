@@ -3,9 +3,10 @@
 :class:`ScorerLike` is what ``RiskMonitorWrapper`` (and the baselines' ``MethodScorer``)
 rely on; :class:`~vlascope_gym.scoring.Scorer` (a loaded bundle) and a fitted
 :class:`~vlascope_gym.scoring.VLAScope` both follow it, and so can a scorer of one's own.
-:class:`SessionLike` is the streaming session ``scorer.session(ood_type, type_probs)``
-returns (``type_probs``: the characterization's ``{type: p}``, which the monitor always
-passes and a scorer may ignore):
+:class:`SessionLike` is the streaming session ``scorer.session(ood_type, type_probs,
+ood_score)`` returns (``type_probs``: the characterization's ``{type: p}``; ``ood_score``:
+its ``d(z0)``; the monitor passes both through :func:`open_session`, and a scorer may ignore
+them; one whose ``session`` does not take ``ood_score`` gets the first two only):
 :meth:`check` validates a step without changing anything, :meth:`commit` adds it, and
 ``update`` is the two at once.
 
@@ -21,6 +22,8 @@ identity differ from the scorer's, with messages that say what to do.
 
 from __future__ import annotations
 
+import functools
+import inspect
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -63,7 +66,9 @@ class ScorerLike(Protocol):
 
     def characterize(self, z0: Any) -> Characterization: ...
 
-    def session(self, ood_type: str | None, type_probs: Any = None) -> SessionLike: ...
+    def session(
+        self, ood_type: str | None, type_probs: Any = None, ood_score: Any = None
+    ) -> SessionLike: ...
 
 
 def as_scorer(scorer: Any, who: str = "RiskMonitorWrapper") -> ScorerLike:
@@ -143,3 +148,21 @@ def characterize_initial(scorer: ScorerLike, z0: Any, who: str = "RiskMonitorWra
                 f"{want}: use a bundle trained on this agent's rollouts"
             ) from None
         raise ValueError(f"{who}: the agent's initial (z0) was refused: {err}") from None
+
+
+def open_session(scorer: ScorerLike, ood: Characterization) -> SessionLike:
+    """``scorer.session`` for a rollout characterized as ``ood``: its type, probabilities and
+    OOD score. A scorer written for the earlier contract, whose ``session`` takes no
+    ``ood_score``, gets ``(ood_type, type_probs)`` as before."""
+    if _takes_ood_score(type(scorer)):
+        return scorer.session(ood.type, type_probs=ood.type_probs, ood_score=ood.score)
+    return scorer.session(ood.type, type_probs=ood.type_probs)
+
+
+@functools.cache
+def _takes_ood_score(cls: type) -> bool:
+    try:
+        params = inspect.signature(cls.session).parameters
+    except (TypeError, ValueError):  # a builtin or an odd callable: keep the old call
+        return False
+    return "ood_score" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())

@@ -247,7 +247,8 @@ def cross_fit(
     representations = _fit_representations(prep, base, tasks, variants, progress)
     if release_subsets:
         prep.subsets.clear()
-    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs)
+    with_scores = any(v.type_encoding == "joint" for v in variants.values())
+    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs, with_scores)
     jobs = _jobs(prep, folds, variants, representations)
 
     done: dict[int, FoldFit] = {}
@@ -292,7 +293,7 @@ def _characterizer_job(task):
     test = np.flatnonzero(prep.tasks == task)
     module1 = clone(base)
     with convergence_log("VLAScope.fit (characterizer)") as caught:
-        ood, types = module1._fit_characterizer(prep, train, cache)
+        ood, types = module1._fit_characterizer(prep, train, cache, SHARED["with_scores"])
     # What predict_ood / predict_type_proba compute, before the risk model exists.
     Z = prep.z0_rows(test)
     scores = module1.ood_classifier_.predict_proba(Z)[:, 1]
@@ -301,8 +302,11 @@ def _characterizer_job(task):
     return _Fold(int(task), train, test, module1, ood, types, scores, probs, caught, seconds)
 
 
-def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool, n_jobs: int) -> list:
-    """Module 1 of every fold; the inner type classifiers first, each once."""
+def _fit_characterizers(
+    prep, base: VLAScope, tasks, progress: bool, n_jobs: int, with_scores: bool = False
+) -> list:
+    """Module 1 of every fold; the inner type classifiers first, each once (and, when a
+    variant reads them, the held-out OOD scores of the training rollouts)."""
     cache: dict = {}
     pairs = list(combinations(tasks.tolist(), 2)) if base.training_types == "predicted" else []
     shared = {"prep": prep, "base": base}
@@ -317,7 +321,7 @@ def _fit_characterizers(prep, base: VLAScope, tasks, progress: bool, n_jobs: int
     ):
         cache[_inner_rows(prep, pair).tobytes()] = clf
         inner_caught += caught
-    shared = {"prep": prep, "base": base, "cache": cache}
+    shared = {"prep": prep, "base": base, "cache": cache, "with_scores": with_scores}
     folds = parallel_map(_characterizer_job, tasks.tolist(), n_jobs, bar, shared)
     bar.close()
     for fold in folds:
@@ -426,7 +430,9 @@ def _risk_job(j: int) -> _RiskFit:
         r = np.full(T, np.nan)
         if T > k_min:
             P = projected[int(i)] if features.layout.use_representation else None
-            type_row = features.layout.type_rows(fold.probs[jj : jj + 1])[0]
+            type_row = features.layout.type_rows(fold.probs[jj : jj + 1], fold.scores[jj : jj + 1])[
+                0
+            ]
             X = features.from_projected_steps(type_row, prep.actions[i], P)
             r[k_min - 1 : T - 1] = model.predict_risk_features(X)[:-1]
         risks.append(r)

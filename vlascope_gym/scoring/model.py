@@ -33,6 +33,7 @@ from vlascope_gym.scoring.features import ACTION_FEATURE_GROUPS, action_feature_
 from vlascope_gym.scoring.prepared import PreparedRollouts
 from vlascope_gym.scoring.risk import (
     HEAD_DIM,
+    N_TYPES,
     RISK_FEATURE_GROUPS,
     RepresentationProjection,
     RiskFeatures,
@@ -301,7 +302,9 @@ class VLAScope(BaseEstimator):
             ct, features = self._fit_representation(prep, elig, consume)
             stages["representation_transform"] = time.perf_counter() - t
             t = time.perf_counter()
-            ood, train_types = self._fit_characterizer(prep, idx)
+            ood, train_types = self._fit_characterizer(
+                prep, idx, with_scores=self.type_encoding == "joint"
+            )
             stages["characterizer"] = time.perf_counter() - t
             t = time.perf_counter()
             elig, elig_types = self._risk_training_set(prep, ood, train_types)
@@ -315,26 +318,27 @@ class VLAScope(BaseEstimator):
     # the characterizer between model variants and projects representations in bulk.
 
     def _fit_characterizer(
-        self, prep: PreparedRollouts, idx: np.ndarray, inner_cache: dict | None = None
+        self,
+        prep: PreparedRollouts,
+        idx: np.ndarray,
+        inner_cache: dict | None = None,
+        with_scores: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Module 1 and the training-side types; returns the OOD indices and their types
-        as ``(n, 7)`` probabilities (one-hot for ``training_types="true"``), which each
-        risk model turns into its own type block (:meth:`RiskLayout.type_rows`).
+        """Module 1 and the training-side characterizations; returns the OOD indices and
+        an ``(n, 8)`` array: their types as 7 probabilities (one-hot for
+        ``training_types="true"``), then their held-out OOD scores (inner
+        leave-one-task-out; NaN unless ``with_scores``, which ``type_encoding="joint"``
+        needs). Each risk model turns them into its own type block
+        (:meth:`RiskLayout.type_rows`).
 
-        ``inner_cache`` (a dict owned by the caller) keeps the inner type classifiers by
+        ``inner_cache`` (a dict owned by the caller) keeps the inner classifiers by
         training set, so that folds whose inner splits coincide fit each one once.
         """
         d_model = prep.z0_dim // 2
         ood, true_types = self._ood_training_set(prep, idx)
-        self.ood_classifier_ = make_binary_classifier(
-            d_model,
-            parts=self.ood_inputs,
-            text_weight=self.text_weight,
-            C=self.ood_C,
-            tol=self.tol,
-            max_iter=self.ood_max_iter,
-            random_state=self.random_state,
-        ).fit(prep.z0_rows(idx), prep.is_ood[idx].astype(np.int64))
+        self.ood_classifier_ = self._binary_classifier(d_model).fit(
+            prep.z0_rows(idx), prep.is_ood[idx].astype(np.int64)
+        )
         clf = self._type_classifier(d_model)
         self.type_classifier_ = clf.fit(prep.z0_rows(ood), true_types)
         train_types = self._training_types(prep, ood, true_types, inner_cache)
@@ -342,7 +346,50 @@ class VLAScope(BaseEstimator):
             prep.ids[i]: SHIFT_TYPES[t]
             for i, t in zip(ood, train_types.argmax(axis=1), strict=True)
         }
-        return ood, train_types
+        scores = np.full(len(ood), np.nan)
+        if with_scores:
+            scores = self._training_scores(prep, idx, ood, inner_cache)
+        return ood, np.column_stack([train_types, scores])
+
+    def _binary_classifier(self, d_model: int) -> Pipeline:
+        return make_binary_classifier(
+            d_model,
+            parts=self.ood_inputs,
+            text_weight=self.text_weight,
+            C=self.ood_C,
+            tol=self.tol,
+            max_iter=self.ood_max_iter,
+            random_state=self.random_state,
+        )
+
+    def _training_scores(
+        self, prep: PreparedRollouts, idx: np.ndarray, ood: np.ndarray, cache: dict | None
+    ) -> np.ndarray:
+        """Held-out OOD scores of the OOD training rollouts ``ood``: each task's from the
+        binary classifier fitted on the other training tasks (as the risk model will see
+        a new task's scores, not the ones its own classifier gives its training set)."""
+        tasks = prep.tasks[idx]
+        ood_tasks = prep.tasks[ood]
+        out = np.empty(len(ood))
+        for task in np.unique(ood_tasks):
+            rows = idx[tasks != task]
+            key = b"ood-score" + rows.tobytes()
+            clf = None if cache is None else cache.get(key)
+            if clf is None:
+                if prep.is_ood[rows].all() or not prep.is_ood[rows].any():
+                    raise ValueError(
+                        f"type_encoding='joint': the inner fold without task {task} has "
+                        "rollouts of one kind only; its OOD detector needs in-distribution "
+                        "and OOD rollouts"
+                    )
+                clf = self._binary_classifier(prep.z0_dim // 2).fit(
+                    prep.z0_rows(rows), prep.is_ood[rows].astype(np.int64)
+                )
+                if cache is not None:
+                    cache[key] = clf
+            held = ood_tasks == task
+            out[held] = clf.predict_proba(prep.z0_rows(ood[held]))[:, 1]
+        return out
 
     @staticmethod
     def _ood_training_set(prep: PreparedRollouts, idx: np.ndarray):
@@ -486,7 +533,7 @@ class VLAScope(BaseEstimator):
         X = np.empty((int(ends[-1]), len(features.layout.names)))
         y = np.repeat(prep.failed[elig].astype(np.int64), counts)
         w = np.repeat(1.0 / counts, counts)
-        type_rows = features.layout.type_rows(elig_types)
+        type_rows = features.layout.type_rows(elig_types[:, :N_TYPES], elig_types[:, N_TYPES])
         pairs = zip(elig, type_rows, ends - counts, ends, strict=True)
         for i, t, lo, hi in tqdm(
             pairs, total=len(elig), desc="risk features", disable=not self.verbose, leave=False
@@ -591,12 +638,15 @@ class VLAScope(BaseEstimator):
             check_type_gates(self.type_gates),
         )
 
-    def session(self, ood_type: str | None, type_probs=None) -> RiskSession:
+    def session(self, ood_type: str | None, type_probs=None, ood_score=None) -> RiskSession:
         """A fresh streaming risk session for a rollout of predicted type ``ood_type``
-        (``type_probs``: the characterization's probabilities, which a model fitted with
-        ``type_encoding="proba"`` reads instead of the one-hot)."""
+        (``type_probs``, ``ood_score``: the characterization's probabilities and OOD score,
+        which a model fitted with ``type_encoding="proba"`` or ``"joint"`` reads instead of
+        the one-hot). ``ood_type`` may be the :class:`Characterization` itself."""
         self._check_fitted()
-        return RiskSession(self.risk_params_, ood_type, self.training_ranges_, type_probs)
+        return RiskSession(
+            self.risk_params_, ood_type, self.training_ranges_, type_probs, ood_score
+        )
 
     def predict_risk_features(self, X: np.ndarray) -> np.ndarray:
         """Failure probabilities of model-space rows, through the fitted ``S_x`` + classifier."""
@@ -604,19 +654,19 @@ class VLAScope(BaseEstimator):
         return self.risk_pipeline_[1:].predict_proba(X)[:, 1]
 
     def predict_risk(
-        self, rollout: Rollout, ood_type: str | None = None, type_probs=None
+        self, rollout: Rollout, ood_type: str | None = None, type_probs=None, ood_score=None
     ) -> np.ndarray:
         """Risks of a whole rollout at once: ``(T,)``, entry ``k - 1`` after ``k`` actions.
 
-        NaN for ``k < k_min``. ``ood_type`` and ``type_probs`` default to the
-        characterizer's outputs on ``rollout.z0``.
+        NaN for ``k < k_min``. ``ood_type``, ``type_probs`` and ``ood_score`` default to
+        the characterizer's outputs on ``rollout.z0``.
         """
         self._check_fitted()
-        if ood_type is None and type_probs is None:
+        if ood_type is None and type_probs is None and ood_score is None:
             ood = self.characterize(rollout.z0)
-            ood_type, type_probs = ood.type, ood.type_probs
+            ood_type, type_probs, ood_score = ood.type, ood.type_probs, ood.score
         params = self.risk_params_
-        type_row = params.layout.type_row(ood_type, type_probs)
+        type_row = params.layout.type_row(ood_type, type_probs, ood_score)
         out = np.full(rollout.T, np.nan)
         if rollout.T >= self.k_min:
             H = rollout.representations if params.layout.use_representation else None
@@ -627,7 +677,7 @@ class VLAScope(BaseEstimator):
         return out
 
     def recompute_risk(
-        self, ood_type: str | None, commands, representations, type_probs=None
+        self, ood_type: str | None, commands, representations, type_probs=None, ood_score=None
     ) -> float:
         """The paper's scorer: the risk at ``k = len(commands)``, recomputed from scratch.
 
@@ -637,7 +687,7 @@ class VLAScope(BaseEstimator):
         """
         self._check_fitted()
         params = self.risk_params_
-        type_row = params.layout.type_row(ood_type, type_probs)
+        type_row = params.layout.type_row(ood_type, type_probs, ood_score)
         row = params.features.raw_row(type_row, commands, representations)
         return float(self.risk_pipeline_.predict_proba(row[None])[0, 1])
 

@@ -46,10 +46,24 @@ HEAD_DIM = N_TYPES + N_ACTION_FEATURES
 """Width of the raw input before the representation: one-hot type (7) + action features."""
 
 
-TYPE_ENCODINGS: tuple[str, ...] = ("onehot", "proba")
+TYPE_ENCODINGS: tuple[str, ...] = ("onehot", "proba", "joint")
 """How the predicted type enters the risk input: the paper's one-hot of the most probable
-type, or (beyond the paper) the type classifier's seven probabilities, which carry how sure
-the characterizer is and so, in part, how strong the shift is."""
+type; or, beyond the paper, the type classifier's seven probabilities (``"proba"``), which
+carry how sure the characterizer is and so, in part, how strong the shift is; or those
+probabilities times the OOD score ``d(z0)`` (``"joint"``: about ``p(OOD, type)``), so that
+the further a rollout's start lies from the training distribution, the more its type
+weighs. All three are constants of a rollout, folded into the session's offset."""
+
+
+def check_ood_score(score) -> float:
+    """Validate a characterization's OOD score ``d(z0)``: a finite number in [0, 1]."""
+    try:
+        value = float(score)
+    except (TypeError, ValueError):
+        raise ValueError(f"ood_score must be a number in [0, 1], got {score!r}") from None
+    if not 0.0 <= value <= 1.0:  # False for NaN too
+        raise ValueError(f"ood_score must be a number in [0, 1] (d(z0)), got {score!r}")
+    return value
 
 
 def check_type_encoding(encoding) -> str:
@@ -139,20 +153,25 @@ class RiskLayout:
             check_type_encoding(type_encoding),
         )
 
-    def type_row(self, ood_type: str | None, type_probs=None) -> np.ndarray | None:
+    def type_row(self, ood_type: str | None, type_probs=None, ood_score=None) -> np.ndarray | None:
         """The type block of one rollout's input: the one-hot of ``ood_type``
-        (``"onehot"``) or the characterizer's probabilities ``type_probs`` (``"proba"``,
-        checked by :func:`check_type_probs`); None when the model reads no type."""
+        (``"onehot"``), the characterizer's probabilities ``type_probs`` (``"proba"``,
+        checked by :func:`check_type_probs`) or those times ``ood_score`` (``"joint"``);
+        None when the model reads no type."""
         if not self.use_type:
             return None
-        if self.type_encoding == "proba":
-            if type_probs is None:
+        if self.type_encoding != "onehot":
+            if type_probs is None or (self.type_encoding == "joint" and ood_score is None):
+                needs = "type_probs" + (" and ood_score" if self.type_encoding == "joint" else "")
                 raise ValueError(
-                    "this risk model reads the type probabilities (type_encoding='proba'): "
-                    "pass type_probs, the characterization's 7 probabilities in SHIFT_TYPES "
-                    "order"
+                    f"this risk model reads the characterization (type_encoding="
+                    f"{self.type_encoding!r}): pass {needs}, the characterization's 7 "
+                    "probabilities in SHIFT_TYPES order"
+                    + (" and its OOD score d(z0)" if self.type_encoding == "joint" else "")
+                    + " (or the Characterization itself)"
                 )
-            return check_type_probs(type_probs)
+            probs = check_type_probs(type_probs)
+            return probs * check_ood_score(ood_score) if self.type_encoding == "joint" else probs
         if ood_type is None:
             raise ValueError(
                 f"this risk model uses the shift type: pass one of {', '.join(SHIFT_TYPES)}"
@@ -161,12 +180,21 @@ class RiskLayout:
         row[SHIFT_TYPES.index(check_shift_type(ood_type))] = 1.0
         return row
 
-    def type_rows(self, probs: np.ndarray) -> np.ndarray:
-        """Training-side type blocks from ``(n, 7)`` type probabilities: one-hot of their
-        argmax (``"onehot"``, the paper's predicted type) or the probabilities."""
+    def type_rows(self, probs: np.ndarray, scores: np.ndarray | None = None) -> np.ndarray:
+        """Training-side type blocks from ``(n, 7)`` type probabilities (and, for
+        ``"joint"``, the ``(n,)`` OOD scores): one-hot of their argmax (``"onehot"``, the
+        paper's predicted type), the probabilities, or their products with the scores."""
         probs = np.asarray(probs, dtype=np.float64)
         if self.type_encoding == "proba":
             return probs
+        if self.type_encoding == "joint":
+            scores = None if scores is None else np.asarray(scores, dtype=np.float64)
+            if scores is None or scores.shape != probs.shape[:1] or np.isnan(scores).any():
+                raise ValueError(
+                    "type_encoding='joint' needs the held-out OOD score of every training "
+                    "rollout (the characterizer computes them when a variant asks for them)"
+                )
+            return probs * scores[:, None]
         return np.eye(N_TYPES)[probs.argmax(axis=1)]
 
     @property
@@ -370,6 +398,8 @@ class RiskParameters:
     :meth:`folded` regroups Eq. (risk_score) for the streaming session:
     ``logit_k = type_offsets[c] + action_weights . s_k + u . agg_k - rep_offset`` with
     ``u = A^T rep_weights``; ``beta = w / sigma`` are the factors of Eq. (logit_difference).
+    ``type_offsets = type_base + beta[:7]``: a type block ``t`` that is not a one-hot adds
+    ``type_base + t . beta[:7]``.
     """
 
     features: RiskFeatures
@@ -399,6 +429,7 @@ class RiskParameters:
         for name, value in [
             ("beta", beta),
             ("type_offsets", type_offsets),
+            ("type_base", base),
             ("action_weights", action_weights),
             ("rep_weights", rep_weights),
             ("u", u),

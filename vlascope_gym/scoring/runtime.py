@@ -300,11 +300,12 @@ class Scorer:
             self.type_gates,
         )
 
-    def session(self, ood_type: str | None, type_probs=None) -> RiskSession:
+    def session(self, ood_type: str | None, type_probs=None, ood_score=None) -> RiskSession:
         """A fresh streaming session for one rollout of predicted type ``ood_type``
-        (``type_probs``: the characterization's probabilities, read by a bundle fitted
-        with ``type_encoding="proba"``)."""
-        return RiskSession(self.risk_params, ood_type, self.training_ranges, type_probs)
+        (``type_probs``, ``ood_score``: the characterization's probabilities and OOD score,
+        read by a bundle fitted with ``type_encoding="proba"`` or ``"joint"``); ``ood_type``
+        may be the :class:`Characterization` itself."""
+        return RiskSession(self.risk_params, ood_type, self.training_ranges, type_probs, ood_score)
 
     def risk_from_features(self, raw) -> np.ndarray:
         """Failure risks of raw input rows ``[type block (7), actions (14), aggregate (d_h)]``,
@@ -318,10 +319,10 @@ class Scorer:
         return self._risk.run(None, {"features": X})[0]
 
     def recompute_risk(
-        self, ood_type: str | None, commands, representations, type_probs=None
+        self, ood_type: str | None, commands, representations, type_probs=None, ood_score=None
     ) -> float:
         """The risk at ``k = len(commands)`` recomputed from scratch through ``risk.onnx``."""
-        type_row = self.risk_params.layout.type_row(ood_type, type_probs)
+        type_row = self.risk_params.layout.type_row(ood_type, type_probs, ood_score)
         row = self.risk_params.features.raw_row(type_row, commands, representations)
         return float(self.risk_from_features(row[None])[0])
 

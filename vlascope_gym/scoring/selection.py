@@ -18,7 +18,7 @@ Example:
     ...     d_model=8, d_h=16, budget=40, seed=0).materialize()
     >>> grid = candidate_grid(scoring.VLAScope(), n_components=(2, 4))
     >>> sorted(grid)
-    ['onehot-pc2', 'onehot-pc4', 'proba-pc2', 'proba-pc4']
+    ['joint-pc2', 'joint-pc4', 'onehot-pc2', 'onehot-pc4', 'proba-pc2', 'proba-pc4']
     >>> choice = select_variant(rollouts, grid, steps=(10, 20))
     >>> choice.best in grid
     True
@@ -68,12 +68,19 @@ def candidate_grid(
     return out
 
 
+DEFAULT_ENCODINGS: tuple[str, ...] = ("proba", "joint")
+"""The type inputs :func:`default_grid` tries. The paper's one-hot is left out: on the
+built-in benchmark the probabilities did better than it at every PCA size and step (by
+0.008-0.03 ROC-AUC), and the paper's predictor is evaluated beside the grid anyway."""
+
+
 def default_grid(model: VLAScope) -> dict[str, VLAScope]:
     """The grid ``vlascope evaluate`` and ``vlascope train --select`` search: ``model``'s
-    PCA size, half and a quarter of it (the paper's 32: 8, 16, 32), each with either type
-    input; it holds ``model`` itself."""
+    PCA size, half and a quarter of it (the paper's 32: 8, 16, 32), each with the type
+    inputs of :data:`DEFAULT_ENCODINGS`."""
     n = int(model.n_components)
-    return candidate_grid(model, n_components=sorted({max(1, n // 4), max(1, n // 2), n}))
+    sizes = sorted({max(1, n // 4), max(1, n // 2), n})
+    return candidate_grid(model, n_components=sizes, type_encodings=DEFAULT_ENCODINGS)
 
 
 def held_out_auc(report: CVReport, step: int) -> float | None:

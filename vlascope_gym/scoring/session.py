@@ -151,25 +151,28 @@ class RiskSession:
         ood_type: str | None,
         ranges: TrainingRanges | None = None,
         type_probs=None,
+        ood_score=None,
     ) -> None:
         if isinstance(ood_type, Characterization):  # what characterize() returned, whole
-            if type_probs is not None:
+            if type_probs is not None or ood_score is not None:
                 raise ValueError(
-                    "pass a Characterization or ood_type with type_probs, not both: the "
-                    "characterization already carries its probabilities"
+                    "pass a Characterization or ood_type with type_probs and ood_score, not "
+                    "both: the characterization already carries its probabilities and score"
                 )
-            ood_type, type_probs = ood_type.type, ood_type.type_probs
+            ood_type, type_probs, ood_score = ood_type.type, ood_type.type_probs, ood_type.score
         if ood_type is not None:
             check_shift_type(ood_type)
-        row = params.layout.type_row(ood_type, type_probs)
+        row = params.layout.type_row(ood_type, type_probs, ood_score)
         # Without a type every entry of type_offsets is the same base; with one, the one-hot
         # reads its entry (exactly) and probabilities mix them (they sum to 1).
         if row is None:
             type_offset = float(params.type_offsets[0])
         elif params.layout.type_encoding == "onehot":
             type_offset = float(params.type_offsets[int(row.argmax())])
-        else:
+        elif params.layout.type_encoding == "proba":
             type_offset = float(row @ params.type_offsets)
+        else:  # "joint": the block sums to the OOD score, not to 1
+            type_offset = params.type_base + float(row @ params.beta[: len(row)])
         self.params = params
         # Without training ranges, only the bound below which no sum can overflow applies.
         self.ranges = ranges if ranges is not None else TrainingRanges.unbounded()

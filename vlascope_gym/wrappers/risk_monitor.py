@@ -16,7 +16,12 @@ from gymnasium.error import ResetNeeded
 
 from vlascope_gym.agents.base import AgentStep, VLAAgent, read_step
 from vlascope_gym.scoring.conformal import ConformalThreshold
-from vlascope_gym.scoring.contract import as_scorer, characterize_initial, check_agent
+from vlascope_gym.scoring.contract import (
+    as_scorer,
+    characterize_initial,
+    check_agent,
+    open_session,
+)
 
 __all__ = ["ALARM_POLICIES", "ConformalAlarm", "RiskMonitorWrapper", "conformal_alarm"]
 
@@ -242,7 +247,7 @@ class RiskMonitorWrapper(gym.Wrapper):
             )
         ood = characterize_initial(self.scorer, z0, _WHO)
         self.characterization = ood
-        self._session = self.scorer.session(ood.type, type_probs=ood.type_probs)
+        self._session = open_session(self.scorer, ood)
         self._scored = ood.gate or not self.gate
         self.session = self._session if self._scored else None
         self._ood_info = {"ood_score": ood.score, "ood_type": ood.type, "ood_gate": ood.gate}

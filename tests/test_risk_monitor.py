@@ -103,7 +103,7 @@ def reference_risks(scorer, rollout, n, gated=True):
     ood = scorer.characterize(rollout.z0)
     if gated and not ood.gate:
         return ood, [math.nan] * n
-    session = scorer.session(ood.type)
+    session = scorer.session(ood)
     return ood, [
         session.update(c, h)
         for c, h in zip(rollout.commands[:n], rollout.representations[:n], strict=True)
@@ -459,7 +459,7 @@ def test_on_the_builtin_scene_with_the_oracle():
         steps.append(step)
         infos.append(info)
     ood = model.characterize(steps[0].initial)
-    session = model.session(ood.type)
+    session = model.session(ood)
     expected = [session.update(s.command, s.representation) for s in steps]
     assert [i["risk_step"] for i in infos] == list(range(1, 15))
     assert all(same(i["failure_risk"], e) for i, e in zip(infos, expected, strict=True))

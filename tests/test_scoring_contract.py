@@ -107,6 +107,33 @@ def test_a_scorer_of_ones_own_drives_the_monitor(rollouts, scorer):
         RiskMonitorWrapper(gym.make("Pendulum-v1"), scorer=Proxy(scorer), alarm="conformal")
 
 
+def test_open_session_passes_the_ood_score_to_scorers_that_take_it(rollouts, scorer):
+    from vlascope_gym.scoring.contract import open_session
+
+    calls = []
+
+    class Old:  # the earlier contract: no ood_score
+        def session(self, ood_type, type_probs=None):
+            calls.append(("old", ood_type, type_probs))
+
+    class New:
+        def session(self, ood_type, type_probs=None, ood_score=None):
+            calls.append(("new", ood_type, ood_score))
+
+    class Loose:
+        def session(self, ood_type, **kwargs):
+            calls.append(("loose", ood_type, sorted(kwargs)))
+
+    ood = scorer.characterize(ood_rollout(rollouts, scorer).z0)
+    for proxy in (Old(), New(), Loose()):
+        open_session(proxy, ood)
+    assert calls == [
+        ("old", ood.type, ood.type_probs),
+        ("new", ood.type, ood.score),
+        ("loose", ood.type, ["ood_score", "type_probs"]),
+    ]
+
+
 # -- check, then commit ----------------------------------------------------------------------
 
 

@@ -60,8 +60,8 @@ ABSURD = {
 def test_one_absurd_value_is_rejected_and_the_episode_goes_on(builtin, name):
     command, rep, match = ABSURD[name]
     probs = dict.fromkeys(SHIFT_TYPES, 0.0) | {"camera": 1.0}
-    session = builtin.session("camera", type_probs=probs)
-    reference = builtin.session("camera", type_probs=probs)
+    session = builtin.session("camera", type_probs=probs, ood_score=0.9)
+    reference = builtin.session("camera", type_probs=probs, ood_score=0.9)
     for k, (c, h) in enumerate(valid_steps(builtin, 60)):
         if k in (3, 20):  # before and after k_min
             before = state(session)
@@ -78,7 +78,7 @@ def test_one_absurd_value_is_rejected_and_the_episode_goes_on(builtin, name):
 def test_the_bound_is_a_multiple_of_the_recorded_training_range(builtin):
     ranges = builtin.training_ranges
     assert ranges.command_limits.tolist() == [BOUND_FACTOR] * 7  # trained on [-1, 1]
-    session = builtin.session("light", type_probs=dict.fromkeys(SHIFT_TYPES, 1 / 7))
+    session = builtin.session("light", type_probs=dict.fromkeys(SHIFT_TYPES, 1 / 7), ood_score=0.9)
     session.update(np.full(7, 0.99 * BOUND_FACTOR))  # far, but within the documented bound
     with pytest.raises(ValueError, match=r"expected \|value\| <= 100 \(100 x the largest"):
         session.update(np.full(7, 1.01 * BOUND_FACTOR))
@@ -120,7 +120,7 @@ def test_a_fitted_model_records_and_applies_its_training_ranges(tmp_path):
 
 def test_a_session_without_ranges_still_cannot_overflow(builtin):
     probs = dict.fromkeys(SHIFT_TYPES, 1 / 7)
-    session = scoring.RiskSession(builtin.risk_params, "camera", None, probs)  # no ranges
+    session = scoring.RiskSession(builtin.risk_params, "camera", None, probs, 0.9)  # no ranges
     with pytest.raises(ValueError, match="the running sums could overflow"):
         session.update(np.full(7, 1e308), np.zeros(builtin.d_h))
     assert session.step == 0

@@ -89,7 +89,7 @@ def test_the_bundle_is_the_model_fitted_on_every_rollout(trained):
     r = ds[40]
     ood = scorer.characterize(r.z0)
     assert ood.score == pytest.approx(direct.characterize(r.z0).score, abs=1e-9)
-    session = scorer.session(ood.type)
+    session = scorer.session(ood)
     risks = [session.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
     np.testing.assert_allclose(risks[9:], direct.predict_risk(r, ood.type)[9:], atol=1e-9)
 
@@ -168,7 +168,7 @@ def test_select_and_recalibrate_fit_the_chosen_candidate_and_fold_platt_in(tmp_p
     scorer = scoring.load(tmp_path / "m")
     r = next(r for r in rollouts if r.is_ood and r.T > 20)
     ood = scorer.characterize(r.z0)
-    session = scorer.session(ood.type, type_probs=ood.type_probs)
+    session = scorer.session(ood)
     got = [session.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
-    want = platt.transform(plain.predict_risk(r, ood.type, ood.type_probs))
+    want = platt.transform(plain.predict_risk(r, ood.type, ood.type_probs, ood.score))
     np.testing.assert_allclose(got[9:-1], want[9:-1], rtol=0, atol=1e-9)

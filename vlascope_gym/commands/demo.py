@@ -25,7 +25,7 @@ __all__ = ["add_arguments", "run", "run_episodes"]
 
 DEFAULT_OUT = Path("vlascope_out") / "demo"
 CAMERA_SIZE = 256  # the camera size the built-in bundle's rollouts were collected at
-DEMO_SEED = 1  # the built-in bundle was trained on the protocol with seed 0
+DEMO_SEED = 3  # the built-in bundle was trained on the protocol with seed 0
 DEFAULT_TASKS = "2"
 DEFAULT_TYPES = "camera,light,noise,layout"
 CHECKPOINTS = (10, 30, 60)

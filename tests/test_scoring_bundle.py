@@ -82,11 +82,15 @@ def test_bundle_holds_no_pickle(bundle):
         assert not path.read_bytes().startswith(b"\x80")  # a pickle stream's first byte
 
 
-@pytest.fixture(scope="module")
-def proba_model(rollouts):
-    return VLAScope(n_components=6, type_encoding="proba").fit(
+def _encoded_model(rollouts, encoding):
+    return VLAScope(n_components=6, type_encoding=encoding).fit(
         [r for r in rollouts if r.task_id != 2]
     )
+
+
+@pytest.fixture(scope="module")
+def proba_model(rollouts):
+    return _encoded_model(rollouts, "proba")
 
 
 @pytest.fixture(scope="module")
@@ -96,9 +100,7 @@ def proba_bundle(proba_model, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def joint_model(rollouts):
-    return VLAScope(n_components=6, type_encoding="joint").fit(
-        [r for r in rollouts if r.task_id != 2]
-    )
+    return _encoded_model(rollouts, "joint")
 
 
 @pytest.fixture(scope="module")

@@ -161,17 +161,17 @@ class RiskLayout:
         if not self.use_type:
             return None
         if self.type_encoding != "onehot":
-            if type_probs is None or (self.type_encoding == "joint" and ood_score is None):
-                needs = "type_probs" + (" and ood_score" if self.type_encoding == "joint" else "")
+            joint = self.type_encoding == "joint"
+            if type_probs is None or (joint and ood_score is None):
+                needs = "type_probs and ood_score" if joint else "type_probs"
                 raise ValueError(
                     f"this risk model reads the characterization (type_encoding="
-                    f"{self.type_encoding!r}): pass {needs}, the characterization's 7 "
-                    "probabilities in SHIFT_TYPES order"
-                    + (" and its OOD score d(z0)" if self.type_encoding == "joint" else "")
-                    + " (or the Characterization itself)"
+                    f"{self.type_encoding!r}): pass {needs} (the characterization's 7 "
+                    "probabilities in SHIFT_TYPES order, and its d(z0)), or the "
+                    "Characterization itself"
                 )
             probs = check_type_probs(type_probs)
-            return probs * check_ood_score(ood_score) if self.type_encoding == "joint" else probs
+            return probs * check_ood_score(ood_score) if joint else probs
         if ood_type is None:
             raise ValueError(
                 f"this risk model uses the shift type: pass one of {', '.join(SHIFT_TYPES)}"

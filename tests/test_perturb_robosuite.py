@@ -18,7 +18,7 @@ from env_helpers import robosuite_camera_env  # noqa: E402
 from robosuite.wrappers import GymWrapper  # noqa: E402
 
 from vlascope_gym.envs.hooks import scene_host  # noqa: E402
-from vlascope_gym.envs.rendering import free_in_own_context  # noqa: E402
+from vlascope_gym.envs.rendering import render_in_own_context  # noqa: E402
 from vlascope_gym.perturb import CameraShift, LightShift, make_shift  # noqa: E402
 from vlascope_gym.perturb.robot import arm_joints  # noqa: E402
 
@@ -60,7 +60,7 @@ def _arm_qpos(env) -> np.ndarray:
 def contexts_free_their_own_gl_objects():
     """These envs are robosuite's own, made before any shift wraps them: install the guard
     that the shifts install (see tests/test_render_contexts.py) before the first one."""
-    free_in_own_context()
+    render_in_own_context()
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,11 @@
-"""Several envs in one process: one env's end must not spoil another's frames.
+"""Several envs in one process: one env's birth or end must not spoil another's frames.
 
-robosuite's render context frees its GL objects in whichever GL context is current when it is
-deleted; without :func:`vlascope_gym.envs.rendering.free_in_own_context` an env dropped
-without ``close()`` and collected later deletes another env's textures and buffers (its
-frames were measured 117 grey levels per pixel away from what it drew before). The
-LIBERO-Spatial envs and the robosuite envs the shifts wrap install the guard.
+robosuite's render context draws and frees its GL objects in whichever GL context is current;
+without :func:`vlascope_gym.envs.rendering.render_in_own_context` a robosuite env drew its
+observation with the textures of the env made after it (1.3 grey levels per pixel away at
+64 px), and an env dropped without ``close()`` and collected later deleted another env's
+textures and buffers (its frames were measured 117 grey levels per pixel away from what it
+drew before). The LIBERO-Spatial envs and the robosuite envs the shifts wrap install the guard.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 from env_helpers import robosuite_camera_env
 
 import vlascope_gym  # noqa: F401  (registers the env id)
-from vlascope_gym.envs.rendering import free_in_own_context
+from vlascope_gym.envs.rendering import render_in_own_context
 
 SIZE = 64
 
@@ -75,11 +76,30 @@ def test_a_shifted_robosuite_env_dropped_unclosed_leaves_the_others_frames(watch
     assert np.array_equal(_frame(env), frame)
 
 
+def _suite_frame(suite) -> np.ndarray:
+    suite.rng.bit_generator.state = np.random.PCG64(3).state
+    return suite.reset()["agentview_image"].astype(np.int16)
+
+
+def test_a_robosuite_env_draws_its_observation_in_its_own_context_after_another_is_made():
+    pytest.importorskip("robosuite")
+    render_in_own_context()
+    stack = robosuite_camera_env("Stack", SIZE, hard_reset=False)
+    frame = _suite_frame(stack)
+    lift = robosuite_camera_env("Lift", SIZE)  # its context is the current one now
+    lift.reset()
+    try:
+        assert np.array_equal(_suite_frame(stack), frame)
+    finally:
+        lift.close()
+        stack.close()
+
+
 def test_the_guard_is_installed_once():
     from robosuite.utils.binding_utils import MjRenderContext, MjRenderContextOffscreen
 
-    free_in_own_context()
+    render_in_own_context()
     release = MjRenderContext.__del__
-    free_in_own_context()
-    assert MjRenderContext.__del__ is release and MjRenderContext.frees_in_own_context
+    render_in_own_context()
+    assert MjRenderContext.__del__ is release and MjRenderContext.renders_in_own_context
     assert MjRenderContextOffscreen.__del__ is release  # what the envs use inherits it

@@ -27,7 +27,7 @@ from gymnasium.error import ResetNeeded
 from robosuite.utils import transform_utils
 
 from vlascope_gym.envs.hooks import SceneHookHost
-from vlascope_gym.envs.rendering import free_in_own_context
+from vlascope_gym.envs.rendering import render_in_own_context
 
 __all__ = [
     "RobosuiteGymEnv",
@@ -171,8 +171,8 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
     ):
         check_render_args(camera_size, wrist_image, render_mode, settle_steps, max_steps)
         self._check_instruction(instruction)
-        # Its render contexts must not free another env's GL objects when deleted.
-        free_in_own_context()
+        # Its render contexts must draw and free in their own GL context, not another env's.
+        render_in_own_context()
         if getattr(suite_env, "hard_reset", False):
             raise ValueError(
                 "the robosuite env must be built with hard_reset=False: a hard reset rebuilds "
@@ -402,9 +402,6 @@ class RobosuiteGymEnv(SceneHookHost, gym.Env):
     def render_camera(self, camera_name: str, size: int) -> np.ndarray:
         """Render ``camera_name`` at ``size`` x ``size`` in LIBERO's (upside-down) orientation."""
         self._ensure_renderer()
-        # robosuite draws into whichever GL context is current: after another env in this
-        # process made or closed its own, that is not this env's.
-        self.sim._render_context_offscreen.gl_ctx.make_current()
         return self.sim.render(width=size, height=size, camera_name=camera_name)
 
     def _observe(self) -> dict[str, Any]:

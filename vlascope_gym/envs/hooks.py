@@ -27,7 +27,7 @@ from __future__ import annotations
 import weakref
 from typing import Any
 
-from vlascope_gym.envs.rendering import free_in_own_context
+from vlascope_gym.envs.rendering import render_in_own_context
 
 
 class SceneHook:
@@ -103,9 +103,9 @@ class SuiteHookHost(SceneHookHost):
     def __init__(self, suite_env: Any) -> None:
         self._suite = weakref.ref(suite_env)  # the env owns its host, not the other way round
         self._shadow = None
-        # This env's render contexts (and every other's) must not free another env's GL
-        # objects when a hard reset or the collector deletes them.
-        free_in_own_context()
+        # This env's render contexts (and every other's) must draw in their own GL context,
+        # and not free another env's GL objects when a hard reset or the collector deletes them.
+        render_in_own_context()
 
     @property
     def suite_env(self) -> Any:

@@ -13,11 +13,12 @@ The GL backend is MuJoCo's ``MUJOCO_GL`` (``egl`` unless the caller set it, see
 ``LP_NUM_THREADS`` threads (default: every core). :func:`set_gl_threads` gives each of
 several worker processes its share of the cores, unless the user chose a number.
 
-robosuite's render context frees its GL objects (buffers, textures) when it is deleted, in
-whichever GL context is current then; with several envs in one process that is often another
-env's, whose frames then come out as garbage from that moment on (an env dropped without
-``close()`` and collected later is enough). :func:`free_in_own_context` makes robosuite's
-contexts switch to their own GL context first.
+robosuite's render context draws, reads its pixels and frees its GL objects (buffers,
+textures) in whichever GL context is current; with several envs in one process that is often
+another env's: frames come out with another env's textures, and a context deleted in the wrong
+one (an env dropped without ``close()`` and collected later is enough) spoils the other env's
+frames from then on. :func:`render_in_own_context` makes robosuite's contexts switch to their
+own GL context first.
 
 Example:
     >>> from vlascope_gym.envs.rendering import shadow_size
@@ -32,7 +33,7 @@ import xml.etree.ElementTree as ET
 
 __all__ = [
     "OFFSCREEN_SAMPLES",
-    "free_in_own_context",
+    "render_in_own_context",
     "render_settings_xml",
     "scene_xml",
     "set_gl_threads",
@@ -129,33 +130,52 @@ def set_gl_threads(workers: int) -> int | None:
     return threads
 
 
-def free_in_own_context() -> None:
-    """Make every robosuite render context free its GL objects in its own GL context when it
-    is deleted, not in whichever one is current (robosuite's ``MjRenderContext.__del__``
-    makes no context current before ``con.free()``).
+def render_in_own_context() -> None:
+    """Make every robosuite render context draw, read its pixels and free its GL objects in its
+    own GL context, not in whichever one is current (robosuite's ``MjRenderContext`` makes
+    its context current only when it is created and when it uploads a texture).
 
-    Measured without it: a 64 px LIBERO-Spatial env dropped unclosed while a second env's
-    context was current, then collected, left the second env's frames 117 grey levels per
-    pixel away from what it drew before, for the rest of its life; a robosuite Lift dropped
-    the same way, 150. A hard reset of a robosuite env deletes its context too, and old
-    contexts can outlive their env in reference cycles, so the fix is on the class: its
-    ``__del__`` makes the context current first, then does what it did. The project's envs
-    and every robosuite env a shift wraps call this (once per process; again is free).
+    Measured without it, with two envs in one process:
+
+    - a robosuite Stack's 64 px observation, rendered again after a robosuite Lift was made
+      in the same process (so Lift's context was current), came out 1.3 grey levels per
+      pixel away from the same state's frame before, with another env's textures; in CI the
+      same kind of mix-up took a test's blurred frame to within 0.3 grey levels of the clean
+      one;
+    - a 64 px LIBERO-Spatial env dropped unclosed while a second env's context was current,
+      then collected, left the second env's frames 117 grey levels per pixel away from what
+      it drew before, for the rest of its life; a robosuite Lift dropped the same way, 150.
+      A hard reset of a robosuite env deletes its context too, and old contexts can outlive
+      their env in reference cycles.
+
+    So the fix is on the class: ``render``, ``read_pixels`` and ``__del__`` make the context
+    current first (about 7 us, against 30 ms or more for a frame), then do what they did. The
+    project's envs and every robosuite env a shift wraps call this (once per process; again
+    is free); call it yourself before making plain robosuite envs.
     """
     from robosuite.utils.binding_utils import MjRenderContext
 
-    if getattr(MjRenderContext, "frees_in_own_context", False):
+    if getattr(MjRenderContext, "renders_in_own_context", False):
         return
-    release = MjRenderContext.__del__
 
-    def __del__(self) -> None:
-        gl_ctx = getattr(self, "gl_ctx", None)
-        if gl_ctx is not None:
-            try:
-                gl_ctx.make_current()
-            except Exception:  # at interpreter exit the GL library may be gone already
-                pass
-        release(self)
+    def in_own_context(method, quiet: bool = False):
+        def guarded(self, *args, **kwargs):
+            gl_ctx = getattr(self, "gl_ctx", None)
+            if gl_ctx is not None:
+                try:
+                    gl_ctx.make_current()
+                except Exception:
+                    # At interpreter exit the GL library may be gone already; freeing then
+                    # must not raise, drawing must.
+                    if not quiet:
+                        raise
+            return method(self, *args, **kwargs)
 
-    MjRenderContext.__del__ = __del__
-    MjRenderContext.frees_in_own_context = True
+        guarded.__name__, guarded.__doc__ = method.__name__, method.__doc__
+        guarded.__wrapped__ = method
+        return guarded
+
+    MjRenderContext.render = in_own_context(MjRenderContext.render)
+    MjRenderContext.read_pixels = in_own_context(MjRenderContext.read_pixels)
+    MjRenderContext.__del__ = in_own_context(MjRenderContext.__del__, quiet=True)
+    MjRenderContext.renders_in_own_context = True

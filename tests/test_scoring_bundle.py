@@ -82,8 +82,8 @@ def test_bundle_holds_no_pickle(bundle):
         assert not path.read_bytes().startswith(b"\x80")  # a pickle stream's first byte
 
 
-def _encoded_model(rollouts, encoding):
-    return VLAScope(n_components=6, type_encoding=encoding).fit(
+def _encoded_model(rollouts, encoding, **params):
+    return VLAScope(n_components=6, type_encoding=encoding, **params).fit(
         [r for r in rollouts if r.task_id != 2]
     )
 
@@ -108,11 +108,23 @@ def joint_bundle(joint_model, tmp_path_factory):
     return joint_model.export(tmp_path_factory.mktemp("bundle") / "joint")
 
 
-@pytest.mark.parametrize("encoding", ["onehot", "proba", "joint"])
-def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(encoding, request, held_out):
-    prefix = "" if encoding == "onehot" else f"{encoding}_"
+@pytest.fixture(scope="module")
+def averaged_model(rollouts):
+    """Joint, with the risk logit averaged over 3 and 6 principal components."""
+    return _encoded_model(rollouts, "joint", averaged_components=(3,))
+
+
+@pytest.fixture(scope="module")
+def averaged_bundle(averaged_model, tmp_path_factory):
+    return averaged_model.export(tmp_path_factory.mktemp("bundle") / "averaged")
+
+
+@pytest.mark.parametrize("variant", ["onehot", "proba", "joint", "averaged"])
+def test_session_sklearn_and_onnx_agree_on_held_out_rollouts(variant, request, held_out):
+    prefix = "" if variant == "onehot" else f"{variant}_"
     model = request.getfixturevalue(prefix + "model")
     scorer = load(request.getfixturevalue(prefix + "bundle"))
+    encoding = "joint" if variant == "averaged" else variant
     assert scorer.risk_params.layout.type_encoding == encoding
     assert (scorer.k_min, scorer.d_h, scorer.d_model) == (10, 32, 16)
     checked = 0

@@ -53,6 +53,63 @@ def test_the_grid_varies_only_the_risk_predictor():
         candidate_grid(VLAScope(), n_components=())
 
 
+def test_the_grid_can_average_neighbouring_sizes():
+    grid = candidate_grid(
+        VLAScope(), n_components=(32, 8, 16), type_encodings=("joint",), averaged_pairs=True
+    )
+    assert list(grid) == ["joint-pc8", "joint-pc16", "joint-pc32", "joint-pc8+16", "joint-pc16+32"]
+    assert (grid["joint-pc8+16"].n_components, grid["joint-pc8+16"].averaged_components) == (
+        16,
+        (8,),
+    )
+    assert grid["joint-pc16"].averaged_components == ()
+    # A model that averages already is not averaged twice in a grid made from it.
+    again = candidate_grid(VLAScope(averaged_components=(8,)), n_components=(16,))
+    assert all(m.averaged_components == () for m in again.values())
+
+
+def test_averaged_components_is_one_classifier_with_the_sizes_logits_averaged(rollouts):
+    full = VLAScope(n_components=4).fit(rollouts)
+    averaged = VLAScope(n_components=4, averaged_components=(2,)).fit(rollouts)
+    pipe, ref = averaged.risk_pipeline_, full.risk_pipeline_
+    # The same features, standardisation and PCA: only the classifier differs.
+    np.testing.assert_array_equal(pipe.named_steps["scale"].mean_, ref.named_steps["scale"].mean_)
+    np.testing.assert_array_equal(averaged.risk_params_.features.projection.matrix,
+                                  full.risk_params_.features.projection.matrix)  # fmt: skip
+    names = averaged.risk_params_.layout.names
+    late = [i for i, n in enumerate(names) if n in ("pc03", "pc04")]
+    early = [i for i, n in enumerate(names) if n not in ("pc03", "pc04")]
+    coef, ref_coef = pipe.named_steps["classifier"].coef_[0], ref.named_steps["classifier"].coef_[0]
+    # Components 3-4 are read by the full classifier only: half its weight each.
+    np.testing.assert_allclose(coef[late], ref_coef[late] / 2, rtol=0, atol=1e-12)
+    # The others are the mean of two different fits, so not half of the full one's.
+    assert np.abs(coef[early] - ref_coef[early] / 2).max() > 1e-3
+    r = next(r for r in rollouts if r.is_ood and r.T > 20)
+    session = averaged.session(averaged.characterize(r.z0))
+    risks = [session.update(c, h) for c, h in zip(r.commands, r.representations, strict=True)]
+    np.testing.assert_allclose(risks[9:-1], averaged.predict_risk(r)[9:-1], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"n_components": 4, "averaged_components": (4,)}, r"in \[1, n_components - 1 = 3\]"),
+        ({"n_components": 4, "averaged_components": (0,)}, "distinct integers"),
+        ({"n_components": 4, "averaged_components": (2, 2)}, "distinct integers"),
+        ({"n_components": 4, "averaged_components": ("2",)}, "got \\('2',\\)"),
+        ({"n_components": 4, "averaged_components": 2}, "a tuple"),
+        ({"n_components": 4, "averaged_components": (True,)}, "distinct integers"),
+        (
+            {"averaged_components": (8,), "features": ("type", "actions")},
+            "needs the representation",
+        ),
+    ],
+)
+def test_averaged_components_is_validated(params, message):
+    with pytest.raises(ValueError, match=message):
+        VLAScope(**params)
+
+
 def test_type_encoding_is_validated():
     with pytest.raises(ValueError, match="type_encoding must be one of"):
         VLAScope(type_encoding="soft")

@@ -96,6 +96,12 @@ class VLAScope(BaseEstimator):
             risk classifier trains on prefixes ``k_min .. T-1``, each weighted
             ``1 / (T - k_min)``.
         n_components: PCA components of the standardised representation aggregate.
+        averaged_components: beyond the paper, smaller PCA sizes whose risk classifiers are
+            averaged with the full one: for each ``n`` here (each below ``n_components``)
+            one more classifier reads the first ``n`` components only, and the risk's logit
+            is the mean of all the logits. That mean is one linear model on the same
+            features, so the pipeline, the bundle and the session are unchanged; on the
+            built-in benchmark it varies less from task to task than either size alone.
         C: inverse L2 strength of the risk classifier (L-BFGS).
         features: the risk input groups, a subset of ``("type", "actions",
             "representation")``; e.g. ``("type", "actions")`` is the paper's "w/o cumulative
@@ -110,9 +116,11 @@ class VLAScope(BaseEstimator):
         n_pca_prefixes: at most this many evenly spaced eligible prefixes per training
             rollout are used to fit the representation standardiser and PCA.
         type_encoding: how the predicted type enters the risk input: ``"onehot"`` (the
-            paper: the most probable type) or ``"proba"`` (beyond the paper: the type
+            paper: the most probable type), ``"proba"`` (beyond the paper: the type
             classifier's seven probabilities, at training time those of the inner
-            leave-one-task-out; a session then needs ``type_probs``).
+            leave-one-task-out; a session then needs ``type_probs``) or ``"joint"`` (the
+            probabilities times the OOD score ``d(z0)``, at training time the inner
+            leave-one-task-out's; a session needs ``type_probs`` and ``ood_score``).
         training_types: ``"predicted"`` (the paper: the one-hot type of each training
             rollout comes from a type classifier fitted in a further leave-one-task-out
             over the training tasks) or ``"true"`` (the recorded category).
@@ -152,6 +160,7 @@ class VLAScope(BaseEstimator):
         n_components: int = 32,
         C: float = 1.0,
         *,
+        averaged_components: tuple[int, ...] = (),
         features: tuple[str, ...] = RISK_FEATURE_GROUPS,
         action_groups: tuple[str, ...] = tuple(ACTION_FEATURE_GROUPS),
         aggregation: str = "cumulative",
@@ -175,6 +184,7 @@ class VLAScope(BaseEstimator):
     ) -> None:
         self.k_min = k_min
         self.n_components = n_components
+        self.averaged_components = averaged_components
         self.C = C
         self.features = features
         self.action_groups = action_groups
@@ -221,6 +231,7 @@ class VLAScope(BaseEstimator):
         RiskLayout.from_params(
             self.features, self.action_groups, 1, self.n_components, self.type_encoding
         )
+        self._check_averaged_components()
         Aggregation(self.aggregation, self.ema_alpha, self.window)
         check_z0_parts(self.ood_inputs)
         if self.training_types not in TRAINING_TYPES:
@@ -230,6 +241,23 @@ class VLAScope(BaseEstimator):
         if not 0.0 <= float(self.ood_threshold) <= 1.0:
             raise ValueError(f"ood_threshold must be in [0, 1], got {self.ood_threshold!r}")
         check_type_gates(self.type_gates)
+
+    def _check_averaged_components(self) -> None:
+        sizes = self.averaged_components
+        expected = (
+            f"a tuple of distinct integers in [1, n_components - 1 = {self.n_components - 1}]"
+        )
+        if not isinstance(sizes, (tuple, list)) or any(
+            isinstance(n, bool) or not isinstance(n, (int, np.integer)) for n in sizes
+        ):
+            raise ValueError(f"averaged_components must be {expected}, got {sizes!r}")
+        if len(set(sizes)) != len(sizes) or any(not 1 <= n < self.n_components for n in sizes):
+            raise ValueError(f"averaged_components must be {expected}, got {sizes!r}")
+        if sizes and not self._uses_representation:
+            raise ValueError(
+                "averaged_components needs the representation among the features; pass () "
+                f"for features={self.features!r}"
+            )
 
     @property
     def _aggregation(self) -> Aggregation:
@@ -545,8 +573,18 @@ class VLAScope(BaseEstimator):
                 else:
                     P = features.project_steps(prep.rollouts[i].representations, prep.lengths[i])
             X[lo:hi] = features.from_projected_steps(t, prep.actions[i], P)[:-1]
+        layout = features.layout
         scale, clf = fit_risk_classifier(
-            X, y, w, C=self.C, tol=self.tol, max_iter=self.max_iter, overwrite=True
+            X,
+            y,
+            w,
+            C=self.C,
+            tol=self.tol,
+            max_iter=self.max_iter,
+            overwrite=True,
+            averaged_columns=[
+                layout.columns_with_components(int(n)) for n in self.averaged_components
+            ],
         )
         self.risk_pipeline_ = Pipeline([("features", ct), ("scale", scale), ("classifier", clf)])
         self.risk_params_ = RiskParameters.from_pipeline(

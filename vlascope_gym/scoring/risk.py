@@ -21,7 +21,7 @@ that folded form (plain arrays, saved as ``risk_stream.npz`` in a bundle).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -210,6 +210,15 @@ class RiskLayout:
             names += [f"pc{j + 1:02d}" for j in range(self.n_components)]
         return names
 
+    def columns_with_components(self, n: int) -> list[int]:
+        """The model-space columns of every group but the representation, and of its first
+        ``n`` principal components."""
+        if not self.use_representation or not 1 <= n <= self.n_components:
+            raise ValueError(
+                f"a layout with {self.n_components} principal components has no first {n}"
+            )
+        return list(range(len(self.names) - self.n_components + n))
+
     def input_names(self) -> dict[str, list[str] | str]:
         """The raw input layout (what ``risk.onnx`` reads), group by group."""
         return {
@@ -278,15 +287,34 @@ def fit_risk_classifier(
     tol: float,
     max_iter: int,
     overwrite: bool = False,
+    averaged_columns: Sequence[Sequence[int]] = (),
 ) -> tuple[FastStandardScaler, LogisticRegression]:
     """``S_x`` and the logistic regression, both fitted with the prefix weights.
 
     ``overwrite=True`` standardises ``X`` in place (a caller's scratch matrix of every
     training prefix: one copy fewer); the returned scaler copies either way.
+
+    With ``averaged_columns``, one more logistic regression is fitted on each of these
+    column subsets of the standardised ``X``, and the returned classifier's logit is the
+    mean of all the logits. Every logit is linear in the same standardised columns (a
+    subset's scaler is the full one's, restricted: same rows, same weights), so the mean is
+    one logistic regression, exactly: coefficients averaged with zeros where a subset does
+    not read a column.
     """
     scale = FastStandardScaler(copy=not overwrite).fit(X, sample_weight=weights)
     clf = LogisticRegression(C=C, solver="lbfgs", tol=tol, max_iter=max_iter)
-    clf.fit(scale.transform(X), y, sample_weight=weights)
+    Z = scale.transform(X)
+    clf.fit(Z, y, sample_weight=weights)
+    if averaged_columns:
+        coef, intercept = clf.coef_.copy(), clf.intercept_.copy()
+        for cols in averaged_columns:
+            cols = np.asarray(cols, dtype=np.intp)
+            sub = LogisticRegression(C=C, solver="lbfgs", tol=tol, max_iter=max_iter)
+            sub.fit(Z[:, cols], y, sample_weight=weights)
+            coef[:, cols] += sub.coef_
+            intercept += sub.intercept_
+        n = 1 + len(averaged_columns)
+        clf.coef_, clf.intercept_ = coef / n, intercept / n
     return scale.set_params(copy=True), clf
 
 

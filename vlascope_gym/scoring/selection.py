@@ -50,37 +50,61 @@ def candidate_grid(
     *,
     n_components: Sequence[int] = DEFAULT_COMPONENTS,
     type_encodings: Sequence[str] = TYPE_ENCODINGS,
+    averaged_pairs: bool = False,
 ) -> dict[str, VLAScope]:
     """Variants of ``model`` over PCA sizes and type encodings, named ``"proba-pc16"``.
 
+    With ``averaged_pairs``, also each pair of neighbouring sizes averaged
+    (``VLAScope(n_components=16, averaged_components=(8,))``, named ``"proba-pc8+16"``).
     Every other parameter is ``model``'s; with its defaults the grid contains the paper's
     predictor (``"onehot-pc32"``).
     """
-    base = model.get_params()
+    base = {**model.get_params(), "averaged_components": ()}
+    sizes = sorted({int(n) for n in n_components})
     out = {}
     for encoding in type_encodings:
-        for n in n_components:
+        for n in sizes:
             out[f"{encoding}-pc{n}"] = VLAScope(
                 **{**base, "type_encoding": encoding, "n_components": n}
             )
+        if averaged_pairs:
+            for small, large in zip(sizes[:-1], sizes[1:], strict=True):
+                out[f"{encoding}-pc{small}+{large}"] = VLAScope(
+                    **{
+                        **base,
+                        "type_encoding": encoding,
+                        "n_components": large,
+                        "averaged_components": (small,),
+                    }
+                )
     if not out:
         raise ValueError("the candidate grid is empty: pass n_components and type_encodings")
     return out
 
 
-DEFAULT_ENCODINGS: tuple[str, ...] = ("proba", "joint")
-"""The type inputs :func:`default_grid` tries. The paper's one-hot is left out: on the
-built-in benchmark the probabilities did better than it at every PCA size and step (by
-0.008-0.03 ROC-AUC), and the paper's predictor is evaluated beside the grid anyway."""
+DEFAULT_ENCODINGS: tuple[str, ...] = ("joint",)
+"""The type inputs :func:`default_grid` tries. On the built-in benchmark the joint input (the
+type probabilities times the OOD score) did better than the probabilities alone at every PCA
+size and step in two reports (by 0.01-0.02 ROC-AUC), which did better than the paper's
+one-hot; the paper's predictor is evaluated beside the grid anyway."""
 
 
 def default_grid(model: VLAScope) -> dict[str, VLAScope]:
     """The grid ``vlascope evaluate`` and ``vlascope train --select`` search: ``model``'s
-    PCA size, half and a quarter of it (the paper's 32: 8, 16, 32), each with the type
-    inputs of :data:`DEFAULT_ENCODINGS`."""
+    PCA size, half and a quarter of it (the paper's 32: 8, 16, 32), and each neighbouring
+    pair averaged (8+16, 16+32), with the type input of :data:`DEFAULT_ENCODINGS`.
+
+    The averaged pairs are there because the held-out tasks' risks carry a task-wide offset
+    that differs from one PCA size to the next: on the built-in benchmark, selecting 8 for
+    some held-out tasks and 16 for others pooled to a lower ROC-AUC (0.600 / 0.713 / 0.747 at
+    steps 10 / 30 / 60) than either size alone (0.627-0.654 / 0.748-0.753 / 0.769-0.771),
+    while their average pooled to 0.646 / 0.763 / 0.777.
+    """
     n = int(model.n_components)
     sizes = sorted({max(1, n // 4), max(1, n // 2), n})
-    return candidate_grid(model, n_components=sizes, type_encodings=DEFAULT_ENCODINGS)
+    return candidate_grid(
+        model, n_components=sizes, type_encodings=DEFAULT_ENCODINGS, averaged_pairs=True
+    )
 
 
 def held_out_auc(report: CVReport, step: int) -> float | None:

@@ -213,10 +213,21 @@ def test_extra_manifest_fields_and_metadata_are_kept(model, copy, tmp_path):
     assert load(path).manifest["metadata"] == {"note": "fold 3", "threshold": 0.4}
 
 
+def test_numpy_typed_parameters_are_written_as_json(rollouts, tmp_path):
+    model = VLAScope(
+        n_components=np.int64(4),
+        averaged_components=[np.int64(2)],
+        type_gates={"language": np.float64(0.6)},
+    ).fit([r for r in rollouts if r.task_id != 2])
+    params = load(model.export(tmp_path / "b")).manifest["params"]
+    assert params["n_components"] == 4 and params["averaged_components"] == [2]
+    assert params["type_gates"] == {"language": 0.6}
+
+
 def test_export_overwrites_atomically(model, bundle, tmp_path):
     path = model.export(tmp_path / "b")
     before = {p.name: p.read_bytes() for p in path.iterdir()}
-    with pytest.raises(ValueError, match="metadata must be JSON-serialisable"):
+    with pytest.raises(ValueError, match="metadata, alarm and agent must be JSON-serialisable"):
         model.export(path, metadata={"bad": object()})
     assert {p.name: p.read_bytes() for p in path.iterdir()} == before
     model.export(path)

@@ -155,8 +155,10 @@ def build_graphs(model) -> dict[str, onnx.ModelProto]:
 
 
 def _json_value(v):
-    if isinstance(v, tuple):
+    if isinstance(v, (tuple, list)):
         return [_json_value(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _json_value(x) for k, x in v.items()}
     if isinstance(v, np.generic):
         return v.item()
     return v
@@ -245,7 +247,8 @@ def export_bundle(
     try:
         json.dumps(manifest)
     except TypeError as err:
-        raise ValueError(f"metadata must be JSON-serialisable: {err}") from None
+        # The model's parameters are made JSON-ready above; what is left is the caller's.
+        raise ValueError(f"metadata, alarm and agent must be JSON-serialisable: {err}") from None
     graphs = build_graphs(model)
 
     def write(tmp: Path) -> None:

@@ -8,10 +8,13 @@ does the OOD gate open? Only the first frame matters (``ood_score`` is a functio
 agent's ``initial``), so each episode costs one reset and one ``act``.
 
     python benchmarks/id_false_positives.py [--bundle builtin] [--tasks 0-9] [--per-task 10]
-        [--agent-seed 1] [--train-seed 0 --train-id-per-task 3] [--json F]
+        [--agent-seed 1] [--train-seed 0 --train-id-per-task 3] [--shift language] [--json F]
 
 Prints the false-positive rate (gate open) with a Wilson 95 % interval, the score's
-median and maximum, and the predicted types of the false positives.
+median and maximum, and the predicted types of the false positives. With ``--shift TYPE``
+the same fresh episodes are also reset under that shift, the level cycling through 1-5
+(episode i at level 1 + i mod 5), and the gate's true-positive rate on them is printed the
+same way: the deployment question for a shift of the tasks the bundle was trained on.
 """
 
 from __future__ import annotations
@@ -29,7 +32,8 @@ import vlascope_gym  # noqa: F401  (registers the env id)
 from vlascope_gym import scoring
 from vlascope_gym.agents import ScriptedAgent
 from vlascope_gym.commands.options import parse_tasks
-from vlascope_gym.perturb import ShiftSampler
+from vlascope_gym.perturb import ShiftSampler, make_shift
+from vlascope_gym.taxonomy import SHIFT_TYPES
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -56,6 +60,7 @@ def main() -> None:
     parser.add_argument("--train-seed", type=int, default=0)
     parser.add_argument("--train-id-per-task", type=int, default=3)
     parser.add_argument("--camera-size", type=int, default=256)
+    parser.add_argument("--shift", choices=SHIFT_TYPES, default=None)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 
@@ -65,15 +70,19 @@ def main() -> None:
     )
     used = {(s.task_id, s.init_state_id) for s in training.specs}
     agent = ScriptedAgent(seed=args.agent_seed)
-    rows = []
+    rows, shifted = [], []
     jobs = [(t, s) for t in args.tasks for s in fresh_init_states(t, args.per_task, used)]
     bar = tqdm(total=len(jobs), desc="first frames", unit="episode")
+
+    def first_frame(env, seed: int, state: int):
+        obs, _ = env.reset(seed=seed, options={"init_state_id": state})
+        agent.reset()
+        return scorer.characterize(agent.act(obs).initial)
+
     for task in args.tasks:
         env = gym.make("vlascope/LiberoSpatial-v0", task_id=task, camera_size=args.camera_size)
-        for state in fresh_init_states(task, args.per_task, used):
-            obs, _ = env.reset(seed=1000 + state, options={"init_state_id": state})
-            agent.reset()
-            ood = scorer.characterize(agent.act(obs).initial)
+        for i, state in enumerate(fresh_init_states(task, args.per_task, used)):
+            ood = first_frame(env, 1000 + state, state)
             rows.append(
                 {
                     "task": task,
@@ -83,10 +92,25 @@ def main() -> None:
                     "gate": bool(ood.gate),
                 }
             )
+            if args.shift:
+                level = 1 + i % 5
+                shifted_env = make_shift(env, args.shift, level)
+                ood = first_frame(shifted_env, 2000 + state, state)
+                if hasattr(shifted_env, "detach"):  # a scene shift's hook leaves the env
+                    shifted_env.detach()
+                shifted.append(
+                    {
+                        "task": task,
+                        "init_state": state,
+                        "level": level,
+                        "score": ood.score,
+                        "type": ood.type,
+                        "gate": bool(ood.gate),
+                    }
+                )
             bar.update()
         env.close()
     bar.close()
-
     scores = np.array([r["score"] for r in rows])
     k, n = sum(r["gate"] for r in rows), len(rows)
     lo, hi = wilson(k, n)
@@ -100,8 +124,28 @@ def main() -> None:
         f"{k / n:.1%} (Wilson 95 % {lo:.1%}-{hi:.1%}); score median {np.median(scores):.3f}, "
         f"max {scores.max():.3f}; typed as {dict(types) or '-'}"
     )
+    summary = {"fpr": k / n, "ci95": [lo, hi], "k": k, "n": n, "rows": rows}
+    if args.shift:
+        ks, ns = sum(r["gate"] for r in shifted), len(shifted)
+        slo, shi = wilson(ks, ns)
+        by_level = {
+            lv: f"{sum(r['gate'] for r in shifted if r['level'] == lv)}/"
+            f"{sum(r['level'] == lv for r in shifted)}"
+            for lv in range(1, 6)
+        }
+        print(
+            f"{args.shift} shift, the same episodes: admitted {ks}/{ns} = {ks / ns:.1%} "
+            f"(Wilson 95 % {slo:.1%}-{shi:.1%}); by level {by_level}"
+        )
+        summary["shifted"] = {
+            "type": args.shift,
+            "tpr": ks / ns,
+            "ci95": [slo, shi],
+            "k": ks,
+            "n": ns,
+            "rows": shifted,
+        }
     if args.json:
-        summary = {"fpr": k / n, "ci95": [lo, hi], "k": k, "n": n, "rows": rows}
         with open(args.json, "w") as f:
             json.dump(summary, f, indent=2)
 

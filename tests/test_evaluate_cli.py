@@ -122,6 +122,15 @@ def test_every_table_group_is_in_the_report(evaluated):
     assert "| 60 |" in md and "Macro-F1" in md and "--" in md  # step 219: undefined AUC
 
 
+def test_the_report_states_the_gate_it_evaluated(evaluated):
+    _, out, _ = evaluated
+    assert "gate d(z0) > 0.5; type classification" in (out / "report.md").read_text()
+    r = json.loads((out / "report.json").read_text())
+    r["settings"]["model"]["type_gates"] = {"language": 0.5}
+    assert tables.gate_rule(r) == "d(z0) > 0.5 or p(language) > 0.5"
+    assert "gate d(z0) > 0.5 or p(language) > 0.5; type" in tables.ood_table(r)
+
+
 def test_numbers_are_the_scoring_cores(evaluated, clean):
     _, out, _ = evaluated
     ds, cv = clean

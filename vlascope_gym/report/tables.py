@@ -46,6 +46,14 @@ def _frac(a: int, b: int) -> str:
     return f"{a}/{b}"
 
 
+def gate_rule(r: dict) -> str:
+    """The gate the report's settings describe: ``d(z0) > t``, or a type gate's probability."""
+    model = r.get("settings", {}).get("model", {})
+    rule = f"d(z0) > {model.get('ood_threshold', 0.5):g}"
+    gates = model.get("type_gates") or {}
+    return " or ".join([rule, *(f"p({t}) > {v:g}" for t, v in gates.items())])
+
+
 def ood_table(r: dict) -> str:
     ood = r["ood"]
     top = _table(
@@ -82,8 +90,8 @@ def ood_table(r: dict) -> str:
         )
     counts = (
         f"Detection on all {ood['n_id'] + ood['n_ood']} initial inputs ({ood['n_id']} "
-        f"in-distribution, {ood['n_ood']} shifted), gate d(z0) > 0.5; type classification "
-        "on the shifted ones, independently of the gate."
+        f"in-distribution, {ood['n_ood']} shifted), gate {gate_rule(r)}; type "
+        "classification on the shifted ones, independently of the gate."
     )
     return "\n\n".join([counts, *parts])
 
@@ -327,8 +335,10 @@ def headline_text(r: dict) -> str:
         + abort_table
         + f"\n\nCalibration (ECE, 10 bins): step 30 {auc(h['ece'].get('30'))}, step 60 "
         f"{auc(h['ece'].get('60'))}. OOD ROC-AUC {auc(h['ood_auc'])}, type accuracy "
-        f"{pct(h['type_accuracy'])} %; gate TPR by type: {tpr}; in-distribution FPR on "
-        f"fresh seeds: {DASH if fresh is None else pct(fresh) + ' %'}."
+        f"{pct(h['type_accuracy'])} %; gate ({gate_rule(r)}) TPR by type: {tpr}; "
+        f"in-distribution FPR on fresh seeds of the training tasks: "
+        f"{DASH if fresh is None else pct(fresh) + ' %'}, on the held-out tasks' "
+        f"in-distribution rollouts: {pct(r['ood']['fpr'])} %."
     )
 
 

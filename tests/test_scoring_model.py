@@ -310,6 +310,25 @@ def test_sessions_are_independent(model, held_out):
     assert not np.allclose(interleaved_a[10:], interleaved_b[10:])
 
 
+def test_any_float_layout_of_a_representation_gives_the_same_risks(model, held_out):
+    """float32 as a VLA gives it, byte-swapped float32, float64, a strided view, a list."""
+    r = held_out[0]
+    reps = np.asarray(r.representations, dtype=np.float32)
+    forms = {
+        "float32": lambda h: h,
+        "byte-swapped": lambda h: h.astype(h.dtype.newbyteorder()),
+        "float64": lambda h: h.astype(np.float64),
+        "strided": lambda h: np.repeat(h, 2)[::2],
+        "list": lambda h: h.tolist(),
+    }
+    risks = {}
+    for name, form in forms.items():
+        s = model.session("camera")
+        risks[name] = [s.update(r.commands[k], form(reps[k])) for k in range(r.T)]
+    for name in forms:
+        np.testing.assert_allclose(risks[name], risks["float32"], rtol=0, atol=1e-12, err_msg=name)
+
+
 class CountingSequence(Sequence):
     """A lazy sequence that counts reads and never holds more than one rollout."""
 

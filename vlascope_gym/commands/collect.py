@@ -35,7 +35,6 @@ from vlascope_gym.commands.options import (
     parse_tasks,
     parse_types,
     positive_int,
-    scene_kwargs,
 )
 
 __all__ = ["add_arguments", "run"]
@@ -156,15 +155,12 @@ def run(args: argparse.Namespace) -> int:
         "collect",
         collect,
         protocol,
-        args.out,
+        args,
         agent=args.agent,
         checkpoint=args.checkpoint,
         unnorm_key=args.unnorm_key,
         trust_remote_code=args.trust_remote_code,
-        **scene_kwargs(args),
-        workers=args.workers,
         shard=args.shard,
-        limit=args.limit,
         record_frames=args.frames,
         ray=args.ray,
         gpus_per_worker=args.gpus_per_worker,

@@ -75,16 +75,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(init_states)} initial states; {unseen} per task left unseen); oracle; "
         f"{args.workers} worker(s); store {args.out}"
     )
-    result = record(
-        "demos",
-        record_demos,
-        protocol,
-        args.out,
-        gain=args.gain,
-        workers=args.workers,
-        limit=args.limit,
-        **options.scene_kwargs(args),
-    )
+    result = record("demos", record_demos, protocol, args, gain=args.gain)
     if result is None:
         return 2
     summary = demo_summary(result.out, result.planned)

@@ -10,14 +10,18 @@ from typing import Any
 __all__ = ["finish", "record"]
 
 
-def record(command: str, job: Callable[..., Any], /, *args, **kwargs) -> Any | None:
-    """``job(*args, **kwargs)``; None after printing ``vlascope COMMAND: why`` when the store
-    belongs to another protocol or the job rejects an argument (exit status 2 for the
-    caller). The store is left as it was: the jobs check before they write."""
+def record(command: str, job: Callable[..., Any], protocol, args, /, **kwargs) -> Any | None:
+    """``job(protocol, args.out, **kwargs)`` with the options every recording command has
+    (``--workers``, ``--limit`` and the scene options) passed on from ``args``; None after
+    printing ``vlascope COMMAND: why`` when the store belongs to another protocol or the job
+    rejects an argument (exit status 2 for the caller). The store is left as it was: the
+    jobs check before they write."""
+    from vlascope_gym.commands.options import scene_kwargs
     from vlascope_gym.data.errors import StoreMismatchError
 
+    shared = {"workers": args.workers, "limit": args.limit, **scene_kwargs(args)}
     try:
-        return job(*args, **kwargs)
+        return job(protocol, args.out, **shared, **kwargs)
     except (StoreMismatchError, ValueError) as err:
         print(f"vlascope {command}: {err}")
         return None

@@ -135,16 +135,12 @@ class CumulativeMean(RepresentationStream):
 
     def update(self, h) -> None:
         # RepresentationStream.update with _combine written in: the session's default path.
+        # The exact float64 copy of h, then one BLAS add: total + h bit for bit, and for a
+        # float32 h a third faster than NumPy's mixed add, which casts through a buffer.
         out = self._previous
-        if not self.n:  # the first total is h itself (0 + h, exactly), read at step k_min
-            np.copyto(out, h)
-        elif type(h) is np.ndarray and h.dtype.char == "f":  # float32 (== np.float32: 0.2 us)
-            # NumPy's mixed float32 + float64 add casts through a buffer: a third slower than
-            # the exact float64 copy and one BLAS add (total + h either way, bit for bit).
-            np.copyto(out, h)
+        np.copyto(out, h)
+        if self.n:  # the first total is h itself (0 + h, exactly), read at step k_min
             out = daxpy(self.total, out)
-        else:
-            np.add(self.total, h, out=out)
         self._previous, self.total = self.total, out
         self._previous_scale, self.scale = self.scale, 1.0 / (self.n + 1)
         self.n += 1

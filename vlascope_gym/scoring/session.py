@@ -29,6 +29,10 @@ from vlascope_gym.scoring.features import (
 from vlascope_gym.scoring.risk import RiskParameters
 from vlascope_gym.taxonomy import check_shift_type
 
+# Native float32, the dtype a VLA's hidden state comes in: an identity test (a byte-swapped
+# float32 is another dtype object, and goes the converting way).
+_FLOAT32 = np.dtype(np.float32)
+
 
 def sigmoid(x: float) -> float:
     """The logistic function, without overflow for large ``|x|``."""
@@ -263,7 +267,7 @@ class RiskSession:
         # calls for float32 and float64: np.dot's own overhead (0.5 us a call) is a tenth of
         # the update. A VLA's float32 hidden state is read as it is; anything else becomes
         # a native float64 array first (f2py would convert a byte-swapped one per call).
-        if type(h) is np.ndarray and h.dtype.char == "f" and h.shape == self._h_shape:
+        if type(h) is np.ndarray and h.dtype is _FLOAT32 and h.shape == self._h_shape:
             hh = sdot(h, h)
         else:
             h = self._as_representation(h)

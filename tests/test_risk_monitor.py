@@ -296,6 +296,17 @@ def test_conformal_alarm_from_the_manifest(bundle, tmp_path, crossing):
     assert [i["alarm"] for i in infos] == [k >= k_alarm for k in range(1, BUDGET + 1)]
 
 
+def test_the_deprecated_alarm_names_still_work_and_say_what_replaces_them():
+    from vlascope_gym.wrappers.risk_monitor import ConformalAlarm, conformal_alarm
+
+    entry = {"method": "conformal", "threshold": 0.7, "alpha": 0.1, "n": 20, "steps": [10, 60]}
+    with pytest.warns(DeprecationWarning, match="read scorer.alarm"):
+        alarm = conformal_alarm({"alarm": entry})
+    assert isinstance(alarm, ConformalAlarm) and alarm.threshold == alarm.threshold_ == 0.7
+    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="vlascope train"):
+        conformal_alarm({})
+
+
 def test_conformal_alarm_needs_a_calibrated_bundle(bundle, tmp_path):
     with pytest.raises(ValueError, match="vlascope train"):
         RiskMonitorWrapper(pendulum(), scorer=bundle, alarm="conformal")

@@ -22,6 +22,7 @@ from vlascope_gym.scoring.contract import (
     check_agent,
     open_session,
 )
+from vlascope_gym.wrappers.deprecated import ConformalAlarm, conformal_alarm
 
 __all__ = ["ALARM_POLICIES", "ConformalAlarm", "RiskMonitorWrapper", "conformal_alarm"]
 
@@ -29,23 +30,6 @@ ALARM_POLICIES = ("flag", "truncate")
 """What ``on_alarm`` may be: only report the alarm, or also end the episode."""
 
 _WHO = "RiskMonitorWrapper"
-
-
-class ConformalAlarm(ConformalThreshold):
-    """Deprecated name of :class:`~vlascope_gym.scoring.conformal.ConformalThreshold` (what
-    ``scorer.alarm`` is), with the old ``threshold`` (``threshold_``)."""
-
-    @property
-    def threshold(self) -> float:
-        return self.threshold_
-
-
-def conformal_alarm(manifest: dict, where: str = "the bundle") -> ConformalAlarm:
-    """Deprecated: read ``scorer.alarm``, or ``ConformalThreshold.from_manifest(entry)``."""
-    msg = "conformal_alarm(manifest) is deprecated: read scorer.alarm (a fitted "
-    msg += "ConformalThreshold) or call ConformalThreshold.from_manifest(manifest.get('alarm'))"
-    warnings.warn(msg, DeprecationWarning, stacklevel=2)
-    return ConformalAlarm.from_manifest(manifest.get("alarm"), where=where)
 
 
 class RiskMonitorWrapper(gym.Wrapper):
@@ -56,8 +40,9 @@ class RiskMonitorWrapper(gym.Wrapper):
     - ``ood_score`` (float): the OOD score ``d(z0)`` of the episode's initial input;
     - ``ood_type`` (str): the predicted shift type, one of ``SHIFT_TYPES`` (also when the
       gate is closed: the type classifier always answers);
-    - ``ood_gate`` (bool): ``ood_score > threshold`` (0.5), the rollout is admitted to the
-      risk predictor;
+    - ``ood_gate`` (bool): the rollout is admitted to the risk predictor: ``ood_score >
+      threshold`` (0.5), or a shift type's probability above the bundle's type gate for it
+      (the shipped bundle's: language, 0.5);
     - ``failure_risk`` (float): the predicted probability that the episode fails. NaN while
       ``risk_step < k_min``, and NaN at every step of a rollout the gate did not admit: a
       rollout called in-distribution gets no risk score, which is not a prediction that it

@@ -8,13 +8,15 @@ does the OOD gate open? Only the first frame matters (``ood_score`` is a functio
 agent's ``initial``), so each episode costs one reset and one ``act``.
 
     python benchmarks/id_false_positives.py [--bundle builtin] [--tasks 0-9] [--per-task 10]
-        [--agent-seed 1] [--train-seed 0 --train-id-per-task 3] [--shift language] [--json F]
+        [--agent-seed 1] [--train-seed 0 --train-id-per-task 3] [--shift language ...]
+        [--json F]
 
 Prints the false-positive rate (gate open) with a Wilson 95 % interval, the score's
 median and maximum, and the predicted types of the false positives. With ``--shift TYPE``
-the same fresh episodes are also reset under that shift, the level cycling through 1-5
-(episode i at level 1 + i mod 5), and the gate's true-positive rate on them is printed the
-same way: the deployment question for a shift of the tasks the bundle was trained on.
+(repeatable, or ``all``) the same fresh episodes are also reset under each such shift, the
+level cycling through 1-5 (episode i at level 1 + i mod 5), and the gate's true-positive
+rate on them is printed the same way: the deployment question for a shift of the tasks the
+bundle was trained on.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def main() -> None:
     parser.add_argument("--train-seed", type=int, default=0)
     parser.add_argument("--train-id-per-task", type=int, default=3)
     parser.add_argument("--camera-size", type=int, default=256)
-    parser.add_argument("--shift", choices=SHIFT_TYPES, default=None)
+    parser.add_argument("--shift", choices=(*SHIFT_TYPES, "all"), action="append", default=[])
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 
@@ -70,7 +72,8 @@ def main() -> None:
     )
     used = {(s.task_id, s.init_state_id) for s in training.specs}
     agent = ScriptedAgent(seed=args.agent_seed)
-    rows, shifted = [], []
+    shift_types = list(SHIFT_TYPES) if "all" in args.shift else list(dict.fromkeys(args.shift))
+    rows, shifted = [], {t: [] for t in shift_types}
     jobs = [(t, s) for t in args.tasks for s in fresh_init_states(t, args.per_task, used)]
     bar = tqdm(total=len(jobs), desc="first frames", unit="episode")
 
@@ -92,13 +95,13 @@ def main() -> None:
                     "gate": bool(ood.gate),
                 }
             )
-            if args.shift:
+            for shift_type in shift_types:
                 level = 1 + i % 5
-                shifted_env = make_shift(env, args.shift, level)
+                shifted_env = make_shift(env, shift_type, level)
                 ood = first_frame(shifted_env, 2000 + state, state)
                 if hasattr(shifted_env, "detach"):  # a scene shift's hook leaves the env
                     shifted_env.detach()
-                shifted.append(
+                shifted[shift_type].append(
                     {
                         "task": task,
                         "init_state": state,
@@ -125,25 +128,26 @@ def main() -> None:
         f"max {scores.max():.3f}; typed as {dict(types) or '-'}"
     )
     summary = {"fpr": k / n, "ci95": [lo, hi], "k": k, "n": n, "rows": rows}
-    if args.shift:
-        ks, ns = sum(r["gate"] for r in shifted), len(shifted)
+    if shift_types:
+        summary["shifted"] = {}
+    for shift_type, got in shifted.items():
+        ks, ns = sum(r["gate"] for r in got), len(got)
         slo, shi = wilson(ks, ns)
         by_level = {
-            lv: f"{sum(r['gate'] for r in shifted if r['level'] == lv)}/"
-            f"{sum(r['level'] == lv for r in shifted)}"
+            lv: f"{sum(r['gate'] for r in got if r['level'] == lv)}/"
+            f"{sum(r['level'] == lv for r in got)}"
             for lv in range(1, 6)
         }
         print(
-            f"{args.shift} shift, the same episodes: admitted {ks}/{ns} = {ks / ns:.1%} "
+            f"{shift_type} shift, the same episodes: admitted {ks}/{ns} = {ks / ns:.1%} "
             f"(Wilson 95 % {slo:.1%}-{shi:.1%}); by level {by_level}"
         )
-        summary["shifted"] = {
-            "type": args.shift,
+        summary["shifted"][shift_type] = {
             "tpr": ks / ns,
             "ci95": [slo, shi],
             "k": ks,
             "n": ns,
-            "rows": shifted,
+            "rows": got,
         }
     if args.json:
         with open(args.json, "w") as f:

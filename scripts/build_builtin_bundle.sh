@@ -6,11 +6,12 @@
 # store (1,000 rollouts, committed as docs/benchmark/store/) takes about 2 hours to collect
 # on 2 cores and resumes if interrupted: run the script again, or pass the committed store
 # as DATA to retrain only. Training chooses the risk predictor's PCA size (or an average of
-# two) by leave-one-task-out and folds a Platt recalibration in (about 50 s). The gate also
-# admits an episode whose predicted type is language with probability above 0.5: the OOD
+# two) by leave-one-task-out and folds a Platt recalibration in (about 2 min). The gate also
+# admits an episode whose predicted type is language with probability above 0.5 (the OOD
 # score weights the instruction by 0.005, so without it a reworded instruction is never
-# scored (on fresh episodes of the ten tasks it admits 42 of 44 language-shifted first frames
-# and none of 100 in-distribution ones).
+# scored), or any other type with probability above a gate calibrated on the store's
+# in-distribution rollouts so that the type gates together admit at most 10 % of those
+# (benchmarks/id_false_positives.py --shift all measures both rates on fresh episodes).
 #
 #   scripts/build_builtin_bundle.sh [DATA]     (DATA default: vlascope_out/benchmark)
 #   WORKERS=2 scripts/build_builtin_bundle.sh  (collection processes; default 2)
@@ -24,5 +25,5 @@ WORKERS="${WORKERS:-2}"
 vlascope collect --agent scripted --tasks 0-9 --id-per-task 30 --ood-per-type 10 \
     --camera-size 256 --seed 0 --workers "$WORKERS" --out "$DATA"
 vlascope train "$DATA" --out vlascope_gym/scoring/builtin --alpha 0.1 --select --recalibrate \
-    --type-gate language=0.5
+    --type-gate language=0.5 --type-gate-fpr 0.1
 du -sh vlascope_gym/scoring/builtin

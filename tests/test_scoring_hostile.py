@@ -205,9 +205,14 @@ MANIFEST_EDITS = {
     "type gate NaN": ({"type_gates": {"language": float("nan")}}, r"type_gates.*got nan"),
     "type gates list": ({"type_gates": [0.5]}, r"type_gates must be None or a mapping"),
     "type gates restated": (
-        {"type_gates": {"language": 0.5}, "params/type_gates": None},
+        {"type_gates": {"language": 0.5}, "params/type_gates": None, "params/type_gate_fpr": None},
         r"params.type_gates is None, expected \{'language': 0.5\}",
     ),
+    "calibrated gates lose the stated one": (
+        {"type_gates/language": 0.4},
+        r"params.type_gates is \{'language': 0.5\}, expected \{'background'",
+    ),
+    "type gate fpr": ({"params/type_gate_fpr": 2}, r"params.type_gates is \{'language': 0.5\}"),
     "aggregation": (
         {"risk/aggregation": {"kind": "ema", "ema_alpha": 0.1, "window": 10}},
         r"params.aggregation is 'cumulative', expected 'ema'",

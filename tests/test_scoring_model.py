@@ -400,3 +400,40 @@ def test_unfitted_model_says_so():
 def test_docstring_examples():
     for module in (model_module, session_module):
         assert doctest.testmod(module, extraglobs={"np": np}).failed == 0
+
+
+def test_calibrated_type_gates_bound_the_in_distribution_share_they_admit(train, model, tmp_path):
+    from vlascope_gym.scoring.characterizer import calibrate_type_gates, gate_opens
+
+    assert model.type_gates_ == {}  # the paper's gate alone
+    m = VLAScope(n_components=6, type_gates={"language": 0.5}, type_gate_fpr=0.35).fit(train)
+    assert list(m.type_gates_) == list(SHIFT_TYPES) and m.type_gates_["language"] == 0.5
+    # the training in-distribution inputs the gates were calibrated on: at most 35 % open
+    # by a type gate (the union bound over the six calibrated gates, 0.05 each)
+    id_z0 = np.stack([r.z0 for r in train if not r.is_ood])
+    probs = m.predict_type_proba(id_z0)
+    by_type = [gate_opens(-1.0, p, m.ood_threshold, m.type_gates_) for p in probs]
+    assert np.mean(by_type) <= 0.35
+    # each calibrated gate is its column's conformal order statistic
+    expected = calibrate_type_gates(probs, 0.35)
+    assert {t: v for t, v in m.type_gates_.items() if t != "language"} == {
+        t: v for t, v in expected.items() if t != "language"
+    }
+    ood = m.characterize(train[-1].z0)
+    probs_of = [ood.type_probs[t] for t in SHIFT_TYPES]
+    assert ood.gate == gate_opens(ood.score, probs_of, m.ood_threshold, m.type_gates_)
+    # the bundle carries the fitted gates, and its manifest's params check accepts them
+    from vlascope_gym import scoring
+
+    scorer = scoring.load(m.export(tmp_path / "bundle"))
+    assert scorer.type_gates == m.type_gates_
+    for r in train[::5]:
+        assert scorer.characterize(r.z0).gate == m.characterize(r.z0).gate
+    # too few inputs for the level: a gate that never opens
+    assert set(calibrate_type_gates(probs[:3], 0.07).values()) == {1.0}
+
+
+@pytest.mark.parametrize("fpr", [0, 1, 1.5, -0.1, "0.1", True, float("nan")])
+def test_type_gate_fpr_must_be_a_fraction(fpr):
+    with pytest.raises(ValueError, match="type_gate_fpr must be None or a fraction in"):
+        VLAScope(type_gate_fpr=fpr)

@@ -56,6 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser, out_help: str, out_metavar: s
         "reworded instructions); default: the paper's gate alone",
     )
     parser.add_argument(
+        "--type-gate-fpr",
+        type=float,
+        default=None,
+        metavar="F",
+        help="also calibrate a gate for every shift type on the training in-distribution "
+        "rollouts, so that together they admit at most the share F of inputs like those "
+        "(e.g. 0.1; --type-gate entries take precedence); default: none",
+    )
+    parser.add_argument(
         "--jobs",
         type=int,
         default=min(2, os.cpu_count() or 1),
@@ -125,6 +134,7 @@ def setup(command: str, args: argparse.Namespace) -> Setup:
         n_components=args.n_components,
         random_state=args.seed,
         type_gates=parse_type_gates(args.type_gate) or None,
+        type_gate_fpr=args.type_gate_fpr,
     )
     check_n_jobs(args.jobs)
     alpha = check_alpha(args.alpha)

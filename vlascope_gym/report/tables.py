@@ -51,7 +51,13 @@ def gate_rule(r: dict) -> str:
     model = r.get("settings", {}).get("model", {})
     rule = f"d(z0) > {model.get('ood_threshold', 0.5):g}"
     gates = model.get("type_gates") or {}
-    return " or ".join([rule, *(f"p({t}) > {v:g}" for t, v in gates.items())])
+    parts = [rule, *(f"p({t}) > {v:g}" for t, v in gates.items())]
+    if model.get("type_gate_fpr") is not None:
+        parts.append(
+            f"p(type) above that type's gate calibrated on the training in-distribution "
+            f"rollouts (type_gate_fpr = {model['type_gate_fpr']:g})"
+        )
+    return " or ".join(parts)
 
 
 def ood_table(r: dict) -> str:

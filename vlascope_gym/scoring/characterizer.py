@@ -23,6 +23,7 @@ Both are scikit-learn pipelines, so their preprocessing travels with them into O
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -89,6 +90,37 @@ def check_type_gates(type_gates) -> dict[str, float]:
             raise ValueError(f"type_gates[{t!r}] must be a probability in [0, 1], got {v!r}")
         out[t] = float(v)
     return out
+
+
+def check_type_gate_fpr(fpr) -> float | None:
+    """Validate the ``type_gate_fpr`` parameter: None, or a fraction in (0, 1)."""
+    if fpr is None:
+        return None
+    if isinstance(fpr, bool) or not isinstance(fpr, (int, float, np.number)) or not 0 < fpr < 1:
+        raise ValueError(
+            f"type_gate_fpr must be None or a fraction in (0, 1), e.g. 0.1 (the share of "
+            f"in-distribution inputs the type gates together may admit); got {fpr!r}"
+        )
+    return float(fpr)
+
+
+def calibrate_type_gates(id_probs: np.ndarray, fpr: float) -> dict[str, float]:
+    """One type gate per shift type from the type probabilities of in-distribution inputs
+    (``(n, 7)``, :data:`SHIFT_TYPES` order; the type classifier never trained on them).
+
+    Each type's threshold is the split-conformal ``1 - fpr / 7`` quantile of its column (the
+    ``ceil((n + 1)(1 - fpr / 7))``-th smallest value; 1.0, a gate that never opens, when
+    ``n`` is too small for that level), so that each gate admits an exchangeable
+    in-distribution input with probability at most ``fpr / 7`` and the seven together at
+    most ``fpr``.
+    """
+    probs = np.asarray(id_probs, dtype=np.float64)
+    n = len(probs)
+    rank = math.ceil((n + 1) * (1.0 - fpr / len(SHIFT_TYPES)))
+    gates = {}
+    for j, t in enumerate(SHIFT_TYPES):
+        gates[t] = 1.0 if rank > n else float(np.sort(probs[:, j])[rank - 1])
+    return gates
 
 
 def gate_opens(score: float, probs, threshold: float, type_gates: Mapping[str, float]) -> bool:

@@ -63,6 +63,7 @@ SHARED_PARAMS = (
     "ood_inputs",
     "ood_threshold",
     "type_gates",
+    "type_gate_fpr",
     "random_state",
 )
 """Parameters that variants fitted together must share (they define Module 1 and the
@@ -73,7 +74,7 @@ DEFAULT_MEMORY_BUDGET = 768 << 20
 every ablation; ``benchmarks/evaluate_paper_scale.py``) `vlascope evaluate`'s process tree
 peaked at 2.03 GiB with 1 GiB and at 1.89 GiB with 768 MiB, which took 490 s against 470 s
 (one more pass over the store); the report was the same."""
-_MODULE1_ATTRIBUTES = ("ood_classifier_", "type_classifier_", "training_types_")
+_MODULE1_ATTRIBUTES = ("ood_classifier_", "type_classifier_", "type_gates_", "training_types_")
 
 
 def check_shared_params(variants: Mapping[str, VLAScope]) -> VLAScope:

@@ -186,7 +186,7 @@ def build_manifest(
         },
         "shift_types": list(SHIFT_TYPES),
         "ood_threshold": float(model.ood_threshold),
-        "type_gates": check_type_gates(model.type_gates),
+        "type_gates": check_type_gates(model.type_gates_),
         "z0_layout": ["mean image tokens (d_model)", "mean text tokens (d_model)"],
         "risk_input_layout": layout.input_names(),
         "risk": params.config(),

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from vlascope_gym.scoring.aggregation import check_aggregation
 from vlascope_gym.scoring.bounds import TrainingRanges
-from vlascope_gym.scoring.characterizer import check_type_gates
+from vlascope_gym.scoring.characterizer import check_type_gate_fpr, check_type_gates
 from vlascope_gym.scoring.conformal import alarm_problems
 from vlascope_gym.scoring.export import BUNDLE_FILES, FORMAT, FORMAT_VERSION, MANIFEST
 from vlascope_gym.scoring.features import N_ACTION_FEATURES
@@ -219,8 +219,15 @@ def _check_restated(manifest: dict, k_min: int) -> None:
             _fail(f"params.{key}", params[key], f"{value!r}, as the manifest states elsewhere")
     if "type_gates" in params:  # None, {} and an unordered dict all state the same gates
         gates = manifest.get("type_gates", {})
+        # Calibrated gates (type_gate_fpr) are fitted: the stated ones must be among them.
+        calibrated = params.get("type_gate_fpr") is not None
         try:
-            same = check_type_gates(params["type_gates"]) == gates
+            stated = check_type_gates(params["type_gates"])
+            if calibrated:
+                check_type_gate_fpr(params["type_gate_fpr"])
+                same = all(gates.get(t) == v for t, v in stated.items())
+            else:
+                same = stated == gates
         except ValueError:
             same = False
         if not same:

@@ -20,6 +20,8 @@ from tqdm.auto import tqdm
 from vlascope_gym.scoring.aggregation import Aggregation
 from vlascope_gym.scoring.characterizer import (
     Characterization,
+    calibrate_type_gates,
+    check_type_gate_fpr,
     check_type_gates,
     check_z0,
     check_z0_batch,
@@ -134,6 +136,12 @@ class VLAScope(BaseEstimator):
             the gate above a threshold, e.g. ``{"language": 0.5}`` (the binary classifier
             weights the text by ``text_weight``, so a language shift never passes
             ``d(z0)``); None (the paper) or ``{}``: ``d(z0)`` alone.
+        type_gate_fpr: beyond the paper, calibrate a type gate for every shift type on the
+            training set's in-distribution rollouts, which the type classifier never trains
+            on: each at the conformal ``1 - type_gate_fpr / 7`` quantile of that type's
+            predicted probability on them, so that together they admit at most this share
+            of in-distribution inputs like those (e.g. 0.1); entries of ``type_gates`` take
+            precedence. The fitted gates are ``type_gates_``. None: ``type_gates`` alone.
         random_state: seed of the randomized PCA and of LIBLINEAR.
         verbose: show progress bars while fitting.
 
@@ -179,6 +187,7 @@ class VLAScope(BaseEstimator):
         ood_inputs: tuple[str, ...] = ("image", "text"),
         ood_threshold: float = 0.5,
         type_gates: dict[str, float] | None = None,
+        type_gate_fpr: float | None = None,
         random_state: int | None = 0,
         verbose: bool = False,
     ) -> None:
@@ -204,6 +213,7 @@ class VLAScope(BaseEstimator):
         self.ood_inputs = ood_inputs
         self.ood_threshold = ood_threshold
         self.type_gates = type_gates
+        self.type_gate_fpr = type_gate_fpr
         self.random_state = random_state
         self.verbose = verbose
         self._check_params()
@@ -241,6 +251,7 @@ class VLAScope(BaseEstimator):
         if not 0.0 <= float(self.ood_threshold) <= 1.0:
             raise ValueError(f"ood_threshold must be in [0, 1], got {self.ood_threshold!r}")
         check_type_gates(self.type_gates)
+        check_type_gate_fpr(self.type_gate_fpr)
 
     def _check_averaged_components(self) -> None:
         sizes = self.averaged_components
@@ -369,6 +380,7 @@ class VLAScope(BaseEstimator):
         )
         clf = self._type_classifier(d_model)
         self.type_classifier_ = clf.fit(prep.z0_rows(ood), true_types)
+        self.type_gates_ = self._fitted_type_gates(prep, idx)
         train_types = self._training_types(prep, ood, true_types, inner_cache)
         self.training_types_ = {
             prep.ids[i]: SHIFT_TYPES[t]
@@ -378,6 +390,15 @@ class VLAScope(BaseEstimator):
         if with_scores:
             scores = self._training_scores(prep, idx, ood, inner_cache)
         return ood, np.column_stack([train_types, scores])
+
+    def _fitted_type_gates(self, prep: PreparedRollouts, idx: np.ndarray) -> dict[str, float]:
+        explicit = check_type_gates(self.type_gates)
+        fpr = check_type_gate_fpr(self.type_gate_fpr)
+        if fpr is None:
+            return explicit
+        in_dist = idx[~prep.is_ood[idx]]
+        probs = type_probabilities(self.type_classifier_, prep.z0_rows(in_dist))
+        return check_type_gates({**calibrate_type_gates(probs, fpr), **explicit})
 
     def _binary_classifier(self, d_model: int) -> Pipeline:
         return make_binary_classifier(
@@ -673,7 +694,7 @@ class VLAScope(BaseEstimator):
             self.predict_ood(Z)[0],
             self.predict_type_proba(Z)[0],
             float(self.ood_threshold),
-            check_type_gates(self.type_gates),
+            self.type_gates_,
         )
 
     def session(self, ood_type: str | None, type_probs=None, ood_score=None) -> RiskSession:

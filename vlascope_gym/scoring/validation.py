@@ -30,7 +30,7 @@ import numpy as np
 from sklearn.metrics import mean_absolute_error
 
 from vlascope_gym.scoring import metrics
-from vlascope_gym.scoring.characterizer import check_type_gates, gate_opens
+from vlascope_gym.scoring.characterizer import gate_opens
 from vlascope_gym.scoring.crossfit import (
     DEFAULT_MEMORY_BUDGET,
     FoldFit,
@@ -261,7 +261,7 @@ def _predictions(prep: PreparedRollouts, fits: list[FoldFit]) -> list[RolloutPre
     out: list[RolloutPrediction | None] = [None] * len(prep)
     for fit in fits:
         threshold = fit.model.ood_threshold
-        type_gates = check_type_gates(fit.model.type_gates)
+        type_gates = fit.model.type_gates_
         for j, i in enumerate(fit.test):
             score = float(fit.ood_scores[j])
             out[i] = RolloutPrediction(

@@ -6,7 +6,7 @@
 # store (1,000 rollouts, committed as docs/benchmark/store/) takes about 2 hours to collect
 # on 2 cores and resumes if interrupted: run the script again, or pass the committed store
 # as DATA to retrain only. Training chooses the risk predictor's PCA size (or an average of
-# two) by leave-one-task-out and folds a Platt recalibration in (about 2 min). The gate also
+# two) by leave-one-task-out and folds a Platt recalibration in (about 90 s). The gate also
 # admits an episode whose predicted type is language with probability above 0.5 (the OOD
 # score weights the instruction by 0.005, so without it a reworded instruction is never
 # scored), or any other type with probability above a gate calibrated on the store's

@@ -24,6 +24,7 @@ VARIANTS = {
     "no_rep": VLAScope(n_components=6, features=("type", "actions")),
     "no_actions": VLAScope(n_components=6, features=("type", "representation")),
     "ema": VLAScope(n_components=4, aggregation="ema", ema_alpha=0.3),
+    "with_id": VLAScope(n_components=6, risk_rollouts="all", type_encoding="joint"),
     "no_gripper": VLAScope(
         n_components=6,
         features=("type", "actions"),
@@ -51,7 +52,7 @@ def together(rollouts):
 
 
 def test_each_variant_equals_its_own_cross_validation(rollouts, together):
-    for name in ("full", "ema", "no_gripper"):
+    for name in ("full", "ema", "no_gripper", "with_id"):
         alone = cross_validate(rollouts, VARIANTS[name], checkpoints=(10, 30), gated_step=30)
         _same_predictions(together[name], alone)
         assert together[name].risk_at(30) == pytest.approx(alone.risk_at(30), abs=1e-12)

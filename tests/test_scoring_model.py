@@ -377,7 +377,7 @@ def test_fit_refuses_data_it_cannot_learn_from(train):
     with pytest.raises(ValueError, match="at least two tasks for the inner leave-one-task-out"):
         VLAScope(n_components=6).fit(one_task)
     all_fail = [_relabel(r, success=False) if r.is_ood else r for r in train]
-    with pytest.raises(ValueError, match="needs failed and successful OOD rollouts"):
+    with pytest.raises(ValueError, match="needs failed and successful OOD training rollouts"):
         VLAScope(n_components=6).fit(all_fail)
     with pytest.raises(ValueError, match="n_components = 64 exceeds"):
         VLAScope(n_components=64).fit(train)

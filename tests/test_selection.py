@@ -13,6 +13,7 @@ from vlascope_gym.scoring.recalibration import PlattScaling, fit_platt, fold_int
 from vlascope_gym.scoring.runtime import load
 from vlascope_gym.scoring.selection import (
     candidate_grid,
+    default_grid,
     held_out_auc,
     nested_selection,
     select_variant,
@@ -328,3 +329,84 @@ def test_selection_ranks_on_the_steps_every_candidate_can_be_judged_at(grid):
     assert all(d[60] is None for d in choice.by_step.values())
     means = {n: np.mean([d[10], d[30]]) for n, d in choice.by_step.items()}
     assert choice.best == max(means, key=means.get)
+
+
+def test_the_default_grid_trains_each_candidate_with_and_without_in_distribution():
+    grid = default_grid(VLAScope())
+    plain = [n for n in grid if not n.endswith("-id")]
+    assert [n for n in grid if n.endswith("-id")] == [f"{n}-id" for n in plain]
+    for name in plain:
+        a, b = grid[name], grid[f"{name}-id"]
+        assert (a.risk_rollouts, b.risk_rollouts) == ("ood", "all")
+        assert {**a.get_params(), "risk_rollouts": "all"} == b.get_params()
+    with pytest.raises(ValueError, match="risk_rollouts entries must be 'ood' or 'all'"):
+        candidate_grid(VLAScope(), risk_rollouts=("id",))
+
+
+def test_a_model_trained_on_every_rollout_characterizes_in_distribution_ones_held_out(rollouts):
+    """risk_rollouts='all': the in-distribution training rollouts get the inner
+    leave-one-task-out's type probabilities and OOD scores (from the classifiers fitted
+    without their task), and the OOD ones keep exactly the numbers they have without them."""
+    from vlascope_gym.scoring.characterizer import type_probabilities
+    from vlascope_gym.scoring.prepared import PreparedRollouts
+
+    model = VLAScope(n_components=4, type_encoding="joint", risk_rollouts="all")
+    prep = PreparedRollouts.build(rollouts, k_min=10, aggregations=[], n_pca_prefixes=2)
+    idx = np.arange(len(prep))
+    rows, info = model._fit_characterizer(prep, idx, {}, True, with_in_distribution=True)
+    ood, plain = model._fit_characterizer(prep, idx, {}, True)
+    assert rows.tolist() == idx.tolist() and np.isfinite(info).all()
+    np.testing.assert_array_equal(info[prep.is_ood], plain)
+    in_dist = np.flatnonzero(~prep.is_ood)
+    task = prep.tasks[in_dist[0]]
+    others = ood[prep.tasks[ood] != task]
+    clf = model._fit_inner_type_classifier(prep, others)
+    mine = in_dist[prep.tasks[in_dist] == task]
+    np.testing.assert_allclose(
+        info[mine, :7], type_probabilities(clf, prep.z0_rows(mine)), rtol=0, atol=1e-12
+    )
+    # The risk predictor learns from more prefixes than the paper's, on the same store.
+    paper = VLAScope(n_components=4, type_encoding="joint").fit(rollouts)
+    every = model.fit(rollouts)
+    n_id = int(sum(r.T - 10 for r in rollouts if not r.is_ood and r.T > 10))
+    n_paper = paper.training_summary_["risk_prefixes"]
+    assert every.training_summary_["risk_prefixes"] == n_paper + n_id
+    used = (
+        paper.training_summary_["risk_rollouts_used"],
+        every.training_summary_["risk_rollouts_used"],
+    )
+    assert used == (sum(r.is_ood and r.T > 10 for r in rollouts), sum(r.T > 10 for r in rollouts))
+    with pytest.raises(ValueError, match="risk_rollouts='all' fits its PCA"):
+        VLAScope(n_components=4, risk_rollouts="all").fit_prepared(
+            PreparedRollouts.build(
+                rollouts, k_min=10, aggregations=[paper._aggregation], n_pca_prefixes=8
+            ),
+            idx,
+        )
+
+
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"risk_rollouts": "id"}, "risk_rollouts must be one of"),
+        ({"risk_rollouts": "all", "training_types": "true"}, "needs training_types='predicted'"),
+    ],
+)
+def test_risk_rollouts_is_validated(params, message):
+    with pytest.raises(ValueError, match=message):
+        VLAScope(**params)
+
+
+def test_platt_can_be_fitted_on_the_prefixes_up_to_a_step(rollouts):
+    from vlascope_gym.scoring.recalibration import prefix_training_set
+
+    predictions = cross_validate(rollouts, VLAScope(n_components=4)).predictions
+    r_all, _, w_all = prefix_training_set(predictions, 10)
+    r_win, y_win, w_win = prefix_training_set(predictions, 10, last_step=20)
+    scored = [p for p in predictions if p.is_ood and p.T > 10]
+    assert len(r_win) == sum(min(p.T - 1, 20) - 9 for p in scored) < len(r_all)
+    assert w_win.sum() == pytest.approx(len(scored)) and w_all.sum() == pytest.approx(len(scored))
+    assert fit_platt(predictions, 10, last_step=20).a_ != fit_platt(predictions, 10).a_
+    for bad, message in ((5, "at least k_min"), (20.5, "integer step"), (True, "integer step")):
+        with pytest.raises(ValueError, match=message):
+            fit_platt(predictions, 10, last_step=bad)

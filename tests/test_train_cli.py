@@ -161,8 +161,11 @@ def test_select_and_recalibrate_fit_the_chosen_candidate_and_fold_platt_in(tmp_p
     chosen = grid[choice.best]
     assert manifest["risk"]["type_encoding"] == chosen.type_encoding
     assert manifest["risk"]["n_components"] == chosen.n_components
-    platt = fit_platt(cross_validate(RolloutDataset(store), chosen).predictions, 10)
+    # fitted on the prefixes of the alarm's window (--alarm-steps 10 50), where decisions are made
+    held_out = cross_validate(RolloutDataset(store), chosen).predictions
+    platt = fit_platt(held_out, 10, last_step=50)
     assert manifest["metadata"]["recalibration"]["a"] == pytest.approx(platt.a_, abs=1e-9)
+    assert fit_platt(held_out, 10).a_ != pytest.approx(platt.a_, abs=1e-6)
     # The bundle's risks are the plain refit's risks through that Platt map.
     plain = chosen.fit(RolloutDataset(store))
     scorer = scoring.load(tmp_path / "m")

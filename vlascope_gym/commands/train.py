@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.recalibrate:
         try:
-            platt = fit_platt(cv.predictions, fitted.k_min)
+            platt = fit_platt(cv.predictions, fitted.k_min, last_step=s.alarm_steps[1])
         except ValueError as err:
             stages.close()
             return s.fail(f"--recalibrate: {err}")
@@ -149,10 +149,12 @@ def run(args: argparse.Namespace) -> int:
     stages.close()
 
     t = fitted.training_summary_
+    shifted = f"{t['n_ood']} shifted ({t['ood_success']} successes, {t['ood_failure']} failures)"
+    if fitted.risk_rollouts == "all":
+        shifted = f"{t['risk_rollouts_used']} rollouts, in-distribution included; {shifted}"
     print(
         f"fitted on {t['n_rollouts']} rollouts of tasks {t['tasks']}; risk predictor on "
-        f"{t['n_ood']} shifted ({t['ood_success']} successes, {t['ood_failure']} failures, "
-        f"{t['risk_prefixes']} prefixes)"
+        f"{shifted}, {t['risk_prefixes']} prefixes"
     )
     ood, r30, r60 = cv.ood, cv.risk_at(30), cv.risk_at(60)
     print(

@@ -206,16 +206,17 @@ def calibration(report: CVReport, steps: Sequence[int] = (30, 60)) -> dict:
     return out
 
 
-def recalibrated(report: CVReport) -> tuple[CVReport, dict]:
+def recalibrated(report: CVReport, last_step: int | None = None) -> tuple[CVReport, dict]:
     """Cross-fitted Platt recalibration of held-out risks: each task's risks go through the
     :class:`~vlascope_gym.scoring.recalibration.PlattScaling` fitted on the other tasks'
-    held-out predictions (what a bundle recalibrated on its training store's
-    leave-one-task-out predictions would do on a new task). Returns the new report and
-    each task's ``(a, b)``."""
+    held-out predictions up to ``last_step`` (what a bundle recalibrated on its training
+    store's leave-one-task-out predictions would do on a new task). Returns the new report
+    and each task's ``(a, b)``."""
     tasks = sorted({p.task_id for p in report.predictions})
     params, out = {}, list(report.predictions)
-    for task in tasks:
-        platt = fit_platt([p for p in report.predictions if p.task_id != task], report.k_min)
+    others = [[p for p in report.predictions if p.task_id != t] for t in tasks]
+    for task, rest in zip(tasks, others, strict=True):
+        platt = fit_platt(rest, report.k_min, last_step)
         params[str(task)] = [platt.a_, platt.b_]
         for i, p in enumerate(report.predictions):
             if p.task_id == task:
@@ -261,7 +262,7 @@ def beyond_section(
     selected, choices = nested_selection(
         rollouts, grid, reports, steps=SELECTION_STEPS, n_jobs=n_jobs, progress=progress
     )
-    calibrated, platt = recalibrated(selected)
+    calibrated, platt = recalibrated(selected, last_step=alarm_steps[1])
     raw_auc = {str(k): held_out_auc(selected, k) for k in SELECTION_STEPS}
     auc_after = {str(k): held_out_auc(calibrated, k) for k in SELECTION_STEPS}
     # Adopted only if no step's AUC drops: one Platt map per task is monotone within the

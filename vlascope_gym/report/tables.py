@@ -361,8 +361,11 @@ def selection_text(r: dict) -> str:
     choices = ", ".join(f"task {t}: {c}" for t, c in b["choices"].items())
     cal = b["calibration"]
     text += (
-        "\n\nCandidates: the PCA size of the representation and the type input (`onehot`: "
-        "the paper's predicted type; `proba`: the type classifier's probabilities), all "
+        "\n\nCandidates: the PCA size of the representation (`pc8+16`: the risk logit "
+        "averaged over 8 and 16 components), the type input (`onehot`: the paper's predicted "
+        "type; `proba`: the type classifier's probabilities; `joint`: those times the OOD "
+        "score) and the rollouts the risk predictor learns from (`-id`: the in-distribution "
+        'ones too, `risk_rollouts="all"`; otherwise the shifted ones, as the paper), all '
         "else the method's. For each held-out task the candidate with the best mean inner "
         "leave-one-task-out ROC-AUC over the other tasks at these steps is chosen and its "
         f"outer predictions reported: {choices}.\n\n"

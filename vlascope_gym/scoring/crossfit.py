@@ -132,8 +132,9 @@ class _Fold:
     train: np.ndarray
     test: np.ndarray
     module1: VLAScope
-    ood: np.ndarray
-    types: np.ndarray
+    rows: np.ndarray  # the OOD training rollouts (with in_distribution, all of them)
+    types: np.ndarray  # their characterizations, as VLAScope._fit_characterizer's
+    in_distribution: bool
     scores: np.ndarray
     probs: np.ndarray
     caught: list[str]
@@ -249,8 +250,11 @@ def cross_fit(
     if release_subsets:
         prep.subsets.clear()
     with_scores = any(v.type_encoding == "joint" for v in variants.values())
-    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs, with_scores)
+    with_id = any(v._risk_learns_in_distribution for v in variants.values())
+    folds = _fit_characterizers(prep, base, tasks, progress, n_jobs, with_scores, with_id)
     jobs = _jobs(prep, folds, variants, representations)
+    # Risk models trained on in-distribution rollouts read their projected steps too.
+    project_id = score_id or with_id
 
     done: dict[int, FoldFit] = {}
     rep_jobs = [j for j in jobs if j.uses_representation]
@@ -260,9 +264,9 @@ def cross_fit(
     fits = parallel_map(_risk_job, range(len(plain)), n_jobs, bar, shared)
     for job, fit in zip(plain, fits, strict=True):
         done[id(job)] = _assemble(prep, job, fit)
-    chunks = _chunks(prep, rep_jobs, score_id, memory_budget)
+    chunks = _chunks(prep, rep_jobs, project_id, memory_budget)
     for n, chunk in enumerate(chunks, 1):
-        projected = _project(prep, chunk, score_id, progress, f"projecting {n}/{len(chunks)}")
+        projected = _project(prep, chunk, project_id, progress, f"projecting {n}/{len(chunks)}")
         shared = {"prep": prep, "jobs": chunk, "projected": projected, "score_id": score_id}
         fits = parallel_map(_risk_job, range(len(chunk)), n_jobs, bar, shared)
         for job, fit in zip(chunk, fits, strict=True):
@@ -293,21 +297,33 @@ def _characterizer_job(task):
     train = np.flatnonzero(prep.tasks != task)
     test = np.flatnonzero(prep.tasks == task)
     module1 = clone(base)
+    with_id = SHARED["with_id"]
     with convergence_log("VLAScope.fit (characterizer)") as caught:
-        ood, types = module1._fit_characterizer(prep, train, cache, SHARED["with_scores"])
+        rows, types = module1._fit_characterizer(
+            prep, train, cache, SHARED["with_scores"], with_in_distribution=with_id
+        )
     # What predict_ood / predict_type_proba compute, before the risk model exists.
     Z = prep.z0_rows(test)
     scores = module1.ood_classifier_.predict_proba(Z)[:, 1]
     probs = type_probabilities(module1.type_classifier_, Z)
     seconds = time.perf_counter() - start
-    return _Fold(int(task), train, test, module1, ood, types, scores, probs, caught, seconds)
+    return _Fold(
+        int(task), train, test, module1, rows, types, with_id, scores, probs, caught, seconds
+    )
 
 
 def _fit_characterizers(
-    prep, base: VLAScope, tasks, progress: bool, n_jobs: int, with_scores: bool = False
+    prep,
+    base: VLAScope,
+    tasks,
+    progress: bool,
+    n_jobs: int,
+    with_scores: bool = False,
+    with_id: bool = False,
 ) -> list:
     """Module 1 of every fold; the inner type classifiers first, each once (and, when a
-    variant reads them, the held-out OOD scores of the training rollouts)."""
+    variant reads them, the held-out OOD scores of the training rollouts; with
+    ``with_id``, the characterizations of the in-distribution training rollouts too)."""
     cache: dict = {}
     pairs = list(combinations(tasks.tolist(), 2)) if base.training_types == "predicted" else []
     shared = {"prep": prep, "base": base}
@@ -322,7 +338,13 @@ def _fit_characterizers(
     ):
         cache[_inner_rows(prep, pair).tobytes()] = clf
         inner_caught += caught
-    shared = {"prep": prep, "base": base, "cache": cache, "with_scores": with_scores}
+    shared = {
+        "prep": prep,
+        "base": base,
+        "cache": cache,
+        "with_scores": with_scores,
+        "with_id": with_id,
+    }
     folds = parallel_map(_characterizer_job, tasks.tolist(), n_jobs, bar, shared)
     bar.close()
     for fold in folds:
@@ -336,11 +358,13 @@ def _fit_representations(prep, base: VLAScope, tasks, variants, progress: bool) 
     out = {}
     bar = tqdm(total=len(tasks) * len(variants), desc="representation fits", disable=not progress)
     for task in tasks.tolist():
-        ood, true_types = base._ood_training_set(prep, np.flatnonzero(prep.tasks != task))
+        train = np.flatnonzero(prep.tasks != task)
+        ood, _ = base._ood_training_set(prep, train)
         for name, template in variants.items():
             start = time.perf_counter()
             model = clone(template)
-            elig, _ = model._risk_training_set(prep, ood, true_types)
+            pool = model._risk_pool(prep, train, ood)
+            elig, _ = model._risk_training_set(prep, pool, np.zeros((len(pool), 0)))
             ct, features = model._fit_representation(prep, elig)
             out[task, name] = (model, ct, features, time.perf_counter() - start)
             bar.update()
@@ -357,7 +381,11 @@ def _jobs(prep, folds, variants, representations: dict) -> list[_Job]:
             for attr in _MODULE1_ATTRIBUTES:
                 setattr(model, attr, getattr(fold.module1, attr))
             job = _Job(name, fold, model, ct, features, seconds=seconds)
-            job.elig, job.elig_types = model._risk_training_set(prep, fold.ood, fold.types)
+            rows, types = fold.rows, fold.types
+            if fold.in_distribution and not model._risk_learns_in_distribution:
+                keep = prep.is_ood[rows]
+                rows, types = rows[keep], types[keep]
+            job.elig, job.elig_types = model._risk_training_set(prep, rows, types)
             jobs.append(job)
     return jobs
 
@@ -367,7 +395,8 @@ def _scored(prep: PreparedRollouts, i: int, score_id: bool) -> bool:
 
 
 def _scored_rows(prep: PreparedRollouts, k_min: int, score_id: bool) -> np.ndarray:
-    """The rollouts whose steps are projected: scored ones that run past ``k_min``."""
+    """The rollouts whose steps are projected: the OOD ones (with ``score_id``, every one)
+    that run past ``k_min``."""
     return np.array(
         [i for i in range(len(prep)) if _scored(prep, i, score_id) and prep.lengths[i] > k_min],
         dtype=np.int64,
@@ -453,7 +482,8 @@ def _assemble(prep, job: _Job, fit: _RiskFit) -> FoldFit:
     model.risk_pipeline_, model.risk_params_ = fit.pipeline, fit.params
     seconds = fold.seconds + job.seconds + fit.seconds
     caught = fold.caught + fit.caught
-    model._finish_fit(prep, fold.train, fold.ood, fit.n_prefixes, caught, time.perf_counter())
+    ood = fold.train[prep.is_ood[fold.train]]
+    model._finish_fit(prep, fold.train, ood, fit.n_prefixes, caught, time.perf_counter())
     model.training_summary_["fit_seconds"] = round(seconds, 3)
     return FoldFit(
         task=fold.task,

@@ -42,7 +42,8 @@ class PreparedRollouts:
             :meth:`z0_rows` gives the float64 rows the classifiers are fitted on.
         subsets: per aggregation asked for, the
             :class:`~vlascope_gym.scoring.pca_rows.PcaRows` of the aggregated
-            representation of each OOD rollout with ``T > k_min`` at its
+            representation of each OOD rollout (with ``pca_in_distribution``, each
+            rollout) with ``T > k_min`` at its
             :func:`~vlascope_gym.scoring.risk.pca_prefixes` (no rows for the others).
             Several aggregations are gathered in the same pass, so that model variants
             cross-validated together read the collection once.
@@ -62,9 +63,11 @@ class PreparedRollouts:
     k_min: int
     n_pca_prefixes: int
     # Per rollout: command min / max (n, 7), and the min / max of the representations the
-    # risk model reads (steps k_min .. T - 1 of OOD rollouts; NaN for the others).
+    # risk model reads (steps k_min .. T - 1 of the rollouts with PCA rows; NaN for the
+    # others).
     command_range: np.ndarray | None = None
     representation_range: np.ndarray | None = None
+    pca_in_distribution: bool = False
 
     def training_ranges(self, indices) -> TrainingRanges:
         """The input ranges a model fitted on rollouts ``indices`` was trained on."""
@@ -124,6 +127,7 @@ class PreparedRollouts:
         k_min: int,
         aggregations: Iterable[Aggregation] = (),
         n_pca_prefixes: int,
+        pca_in_distribution: bool = False,
         progress: bool = False,
     ) -> PreparedRollouts:
         """Read every rollout once and keep what later stages need.
@@ -133,6 +137,8 @@ class PreparedRollouts:
             aggregations: the representation aggregations to form PCA-fitting rows for;
                 empty when no model uses the representation.
             n_pca_prefixes: at most this many prefixes per OOD rollout for ``S_h``/PCA.
+            pca_in_distribution: form those rows for the in-distribution rollouts too
+                (for a model with ``risk_rollouts="all"``).
 
         Raises:
             ValueError: empty collection, duplicate ``rollout_id``, inconsistent ``z0`` or
@@ -184,7 +190,7 @@ class PreparedRollouts:
             acts = action_feature_prefixes(r.commands)
             command_range[i] = r.commands.min(axis=0), r.commands.max(axis=0)
             actions.append(acts)
-            if aggregations and r.is_ood and r.T > k_min:
+            if aggregations and (r.is_ood or pca_in_distribution) and r.T > k_min:
                 if not np.isfinite(r.representations).all():
                     raise ValueError(f"rollout {r.rollout_id}: representations must be finite")
                 steps = pca_prefixes(r.T, k_min, n_pca_prefixes)
@@ -214,6 +220,7 @@ class PreparedRollouts:
             n_pca_prefixes=int(n_pca_prefixes),
             command_range=command_range,
             representation_range=representation_range,
+            pca_in_distribution=bool(pca_in_distribution),
         )
 
 

@@ -81,14 +81,22 @@ class PlattScaling(BaseEstimator):
         return np.where(np.isnan(r), np.nan, out)
 
 
-def prefix_training_set(predictions: Sequence, k_min: int):
-    """Every scored prefix ``k_min .. T-1`` of the shifted rollouts' held-out risks, with
-    outcomes and the training weights ``1 / (T - k_min)``."""
+def prefix_training_set(predictions: Sequence, k_min: int, last_step: int | None = None):
+    """Every scored prefix ``k_min .. T-1`` (with ``last_step``, up to that step) of the
+    shifted rollouts' held-out risks, with outcomes and the training weights (each
+    rollout's prefixes together weigh 1)."""
+    if last_step is not None and (
+        isinstance(last_step, bool) or not isinstance(last_step, (int, np.integer))
+    ):
+        raise ValueError(f"last_step must be an integer step or None, got {last_step!r}")
+    if last_step is not None and last_step < k_min:
+        raise ValueError(f"last_step must be at least k_min = {k_min}, got {last_step}")
     R, Y, W = [], [], []
     for p in predictions:
         if not p.is_ood or p.risks is None or p.T <= k_min:
             continue
-        r = np.asarray(p.risks[k_min - 1 : p.T - 1], dtype=np.float64)
+        end = p.T - 1 if last_step is None else min(p.T - 1, int(last_step))
+        r = np.asarray(p.risks[k_min - 1 : end], dtype=np.float64)
         r = r[np.isfinite(r)]
         R.append(r)
         Y.append(np.full(len(r), p.label))
@@ -106,9 +114,18 @@ def recalibrate_prediction(prediction, platt: PlattScaling):
     return dataclasses.replace(prediction, risks=platt.transform(prediction.risks))
 
 
-def fit_platt(predictions: Sequence, k_min: int) -> PlattScaling:
-    """:class:`PlattScaling` on held-out predictions (``CVReport.predictions``)."""
-    r, y, w = prefix_training_set(predictions, k_min)
+def fit_platt(predictions: Sequence, k_min: int, last_step: int | None = None) -> PlattScaling:
+    """:class:`PlattScaling` on held-out predictions (``CVReport.predictions``), on their
+    prefixes up to ``last_step`` (None: every one).
+
+    ``vlascope train --recalibrate`` and the report pass the last step of the alarm's
+    window (60): the risk is read, and calibrated, where decisions are made. Fitted on
+    every prefix instead, the map is dominated by the late prefixes of failures (a
+    rollout that has failed for 150 steps is easy to call), whose logits need less
+    shrinking than the early ones: on the built-in benchmark that left the step-30 ECE
+    where it was or higher.
+    """
+    r, y, w = prefix_training_set(predictions, k_min, last_step)
     return PlattScaling().fit(r, y, sample_weight=w)
 
 

@@ -51,32 +51,33 @@ def candidate_grid(
     n_components: Sequence[int] = DEFAULT_COMPONENTS,
     type_encodings: Sequence[str] = TYPE_ENCODINGS,
     averaged_pairs: bool = False,
+    risk_rollouts: Sequence[str] = ("ood",),
 ) -> dict[str, VLAScope]:
     """Variants of ``model`` over PCA sizes and type encodings, named ``"proba-pc16"``.
 
     With ``averaged_pairs``, also each pair of neighbouring sizes averaged
     (``VLAScope(n_components=16, averaged_components=(8,))``, named ``"proba-pc8+16"``).
-    Every other parameter is ``model``'s; with its defaults the grid contains the paper's
-    predictor (``"onehot-pc32"``).
+    Each ``risk_rollouts`` value gives one copy of the grid; the copy for ``"all"`` (risk
+    predictors that also learn from the in-distribution rollouts) has names ending in
+    ``"-id"`` (``"proba-pc16-id"``). Every other parameter is ``model``'s; with its
+    defaults the grid contains the paper's predictor (``"onehot-pc32"``).
     """
     base = {**model.get_params(), "averaged_components": ()}
     sizes = sorted({int(n) for n in n_components})
     out = {}
-    for encoding in type_encodings:
-        for n in sizes:
-            out[f"{encoding}-pc{n}"] = VLAScope(
-                **{**base, "type_encoding": encoding, "n_components": n}
-            )
-        if averaged_pairs:
-            for small, large in zip(sizes[:-1], sizes[1:], strict=True):
-                out[f"{encoding}-pc{small}+{large}"] = VLAScope(
-                    **{
-                        **base,
-                        "type_encoding": encoding,
-                        "n_components": large,
-                        "averaged_components": (small,),
-                    }
-                )
+    for pool in dict.fromkeys(risk_rollouts):
+        suffix = {"ood": "", "all": "-id"}.get(pool)
+        if suffix is None:
+            raise ValueError(f"risk_rollouts entries must be 'ood' or 'all', got {pool!r}")
+        for encoding in type_encodings:
+            settings = {**base, "type_encoding": encoding, "risk_rollouts": pool}
+            for n in sizes:
+                out[f"{encoding}-pc{n}{suffix}"] = VLAScope(**{**settings, "n_components": n})
+            if averaged_pairs:
+                for small, large in zip(sizes[:-1], sizes[1:], strict=True):
+                    out[f"{encoding}-pc{small}+{large}{suffix}"] = VLAScope(
+                        **{**settings, "n_components": large, "averaged_components": (small,)}
+                    )
     if not out:
         raise ValueError("the candidate grid is empty: pass n_components and type_encodings")
     return out
@@ -92,7 +93,8 @@ one-hot; the paper's predictor is evaluated beside the grid anyway."""
 def default_grid(model: VLAScope) -> dict[str, VLAScope]:
     """The grid ``vlascope evaluate`` and ``vlascope train --select`` search: ``model``'s
     PCA size, half and a quarter of it (the paper's 32: 8, 16, 32), and each neighbouring
-    pair averaged (8+16, 16+32), with the type input of :data:`DEFAULT_ENCODINGS`.
+    pair averaged (8+16, 16+32), with the type input of :data:`DEFAULT_ENCODINGS`, each
+    trained on the shifted rollouts (the paper) and on every rollout (``"-id"``).
 
     The averaged pairs are there because the held-out tasks' risks carry a task-wide offset
     that differs from one PCA size to the next: on the built-in benchmark, selecting 8 for
@@ -103,7 +105,11 @@ def default_grid(model: VLAScope) -> dict[str, VLAScope]:
     n = int(model.n_components)
     sizes = sorted({max(1, n // 4), max(1, n // 2), n})
     return candidate_grid(
-        model, n_components=sizes, type_encodings=DEFAULT_ENCODINGS, averaged_pairs=True
+        model,
+        n_components=sizes,
+        type_encodings=DEFAULT_ENCODINGS,
+        averaged_pairs=True,
+        risk_rollouts=("ood", "all"),
     )
 
 

@@ -347,6 +347,7 @@ def prepare_variants(
         k_min=base.k_min,
         aggregations=[m._aggregation for m in variants.values() if m._uses_representation],
         n_pca_prefixes=base.n_pca_prefixes,
+        pca_in_distribution=any(m._risk_learns_in_distribution for m in variants.values()),
         progress=progress,
     )
 
@@ -393,12 +394,17 @@ def cross_validate_variants(
         missing = [
             name
             for name, m in variants.items()
-            if m._uses_representation and m._aggregation not in prep.subsets
+            if m._uses_representation
+            and (
+                m._aggregation not in prep.subsets
+                or (m._risk_learns_in_distribution and not prep.pca_in_distribution)
+            )
         ]
         if prep.k_min != base.k_min or prep.n_pca_prefixes != base.n_pca_prefixes or missing:
             raise ValueError(
-                "the prepared rollouts do not match these variants (k_min, n_pca_prefixes or "
-                "aggregations); prepare them with prepare_variants(rollouts, variants)"
+                "the prepared rollouts do not match these variants (k_min, n_pca_prefixes, "
+                "aggregations or the in-distribution rows of risk_rollouts='all'); prepare "
+                "them with prepare_variants(rollouts, variants)"
             )
     else:
         prep = prepare_variants(rollouts, variants, progress=progress)

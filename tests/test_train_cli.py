@@ -142,6 +142,30 @@ def test_type_gates_from_the_command_line(tmp_path, capsys):
         assert not (tmp_path / "m2").exists()
 
 
+def test_risk_rollouts_from_the_command_line(tmp_path, capsys, trained):
+    rollouts = small_rollouts()
+    store = write_store(tmp_path / "store", rollouts)
+    out = tmp_path / "models"
+    rc, stdout, err = run_cli(
+        ["train", str(store), "--out", str(out), *ARGS, "--risk-rollouts", "all"], capsys
+    )
+    assert rc == 0, err
+    manifest = json.loads((out / "manifest.json").read_text())
+    paper = json.loads((trained[2] / "manifest.json").read_text())
+    assert manifest["params"]["risk_rollouts"] == "all"
+    assert paper["params"]["risk_rollouts"] == "ood"
+    used = manifest["training_summary"]["risk_rollouts_used"]
+    assert used == sum(r.T > 10 for r in rollouts) > paper["training_summary"]["risk_rollouts_used"]
+    assert f"risk predictor on {used} rollouts, in-distribution included" in stdout
+    with pytest.raises(SystemExit) as exit_info:
+        run_cli(
+            ["train", str(store), "--out", str(tmp_path / "m2"), "--risk-rollouts", "id"], capsys
+        )
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and "--risk-rollouts: invalid choice: 'id'" in err
+    assert not (tmp_path / "m2").exists()
+
+
 def test_select_and_recalibrate_fit_the_chosen_candidate_and_fold_platt_in(tmp_path, capsys):
     from vlascope_gym.cli import main
     from vlascope_gym.scoring import VLAScope, cross_validate

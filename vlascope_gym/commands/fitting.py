@@ -44,6 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser, out_help: str, out_metavar: s
         help="PCA components of the representation (default 32, the paper's)",
     )
     parser.add_argument(
+        "--risk-rollouts",
+        choices=("ood", "all"),
+        default="ood",
+        help="the rollouts the risk predictor learns from: the shifted ones (ood, the "
+        "paper's) or every one, in-distribution included (all); the selection grid tries both",
+    )
+    parser.add_argument(
         "--seed", type=int, default=0, help="random_state of the PCA and LIBLINEAR (default 0)"
     )
     parser.add_argument(
@@ -132,6 +139,7 @@ def setup(command: str, args: argparse.Namespace) -> Setup:
 
     model = VLAScope(
         n_components=args.n_components,
+        risk_rollouts=args.risk_rollouts,
         random_state=args.seed,
         type_gates=parse_type_gates(args.type_gate) or None,
         type_gate_fpr=args.type_gate_fpr,

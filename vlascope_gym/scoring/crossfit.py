@@ -363,7 +363,7 @@ def _fit_representations(prep, base: VLAScope, tasks, variants, progress: bool) 
         for name, template in variants.items():
             start = time.perf_counter()
             model = clone(template)
-            pool = model._risk_pool(prep, train, ood)
+            pool = model._risk_pool(train, ood)
             elig, _ = model._risk_training_set(prep, pool, np.zeros((len(pool), 0)))
             ct, features = model._fit_representation(prep, elig)
             out[task, name] = (model, ct, features, time.perf_counter() - start)

@@ -132,7 +132,8 @@ class VLAScope(BaseEstimator):
             inner leave-one-task-out as the shifted ones'; needs ``training_types =
             "predicted"``). The in-distribution rollouts show the PCA and the classifier
             what an unshifted rollout of a task looks like at every step; on the built-in
-            benchmark that raised the held-out ROC-AUC at steps 10 / 30 / 60 by about 0.03.
+            benchmark that raised the held-out ROC-AUC by 0.013-0.030 at step 10 and by
+            0.005-0.014 at step 60, depending on the PCA size.
         training_types: ``"predicted"`` (the paper: the one-hot type of each training
             rollout comes from a type classifier fitted in a further leave-one-task-out
             over the training tasks) or ``"true"`` (the recorded category).
@@ -327,7 +328,7 @@ class VLAScope(BaseEstimator):
     def _risk_learns_in_distribution(self) -> bool:
         return self.risk_rollouts == "all"
 
-    def _risk_pool(self, prep: PreparedRollouts, idx: np.ndarray, ood: np.ndarray) -> np.ndarray:
+    def _risk_pool(self, idx: np.ndarray, ood: np.ndarray) -> np.ndarray:
         """The training rollouts the risk predictor may learn from (before the length
         filter): ``ood`` or, with ``risk_rollouts="all"``, every one of ``idx``."""
         return idx if self._risk_learns_in_distribution else ood
@@ -368,7 +369,7 @@ class VLAScope(BaseEstimator):
         stages = {}
         with convergence_log() as caught:
             ood, _ = self._ood_training_set(prep, idx)
-            pool = self._risk_pool(prep, idx, ood)
+            pool = self._risk_pool(idx, ood)
             elig, _ = self._risk_training_set(prep, pool, np.zeros((len(pool), 0)))
             t = time.perf_counter()
             ct, features = self._fit_representation(prep, elig, consume)
@@ -710,7 +711,7 @@ class VLAScope(BaseEstimator):
             "risk_rollouts_skipped_short": int((ood_lengths <= self.k_min).sum()),
             # the rollouts the risk predictor learned from (risk_rollouts="all": ID ones too)
             "risk_rollouts_used": int(
-                (prep.lengths[self._risk_pool(prep, np.asarray(idx), ood)] > self.k_min).sum()
+                (prep.lengths[self._risk_pool(np.asarray(idx), ood)] > self.k_min).sum()
             ),
             "n_iter": {
                 "ood_binary": int(np.max(self.ood_classifier_[-1].n_iter_)),

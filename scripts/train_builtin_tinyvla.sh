@@ -2,8 +2,9 @@
 # Trains the TinyVLA candidate for the package's learned stand-in from nothing: the oracle's
 # demonstrations on the built-in scene, then behaviour cloning on the CPU, then its success
 # rate in distribution on initial states it never saw. Every step resumes if interrupted:
-# run the script again. (No checkpoint ships yet: the last one trained this way solved no
-# unseen episode; see the README's "Training TinyVLA by behaviour cloning".)
+# run the script again. (No checkpoint ships yet: this recipe, with the conv featurizer and
+# the oracle's waits kept, solved 10 of 10 unseen episodes trained on one task; the
+# 10-task run has not been made. See the README's "Training TinyVLA by behaviour cloning".)
 #
 #   scripts/train_builtin_tinyvla.sh [DATA]      (DATA default: vlascope_out/tinyvla)
 #   WORKERS=2 scripts/train_builtin_tinyvla.sh   (episode processes; default 2)
@@ -22,7 +23,7 @@ vlascope demos --tasks 0-9 --init-states 0-39 --gain 15 --workers "$WORKERS" --o
 DEMOS_DONE=$(date +%s)
 vlascope bc "$DATA/demos" --out "$DATA/checkpoint" --val-init-states 35-39 \
     --epochs 6 --batch-size 32 --lr 1.5e-3 --hidden-size 128 --layers 4 --heads 4 \
-    --vision-dim 128 --patch-size 28 --dtype bfloat16
+    --vision-dim 128 --patch-size 28 --featurizer conv --dtype bfloat16
 TRAINED=$(date +%s)
 python benchmarks/agent_rates.py --agent openvla --checkpoint "$DATA/checkpoint" \
     --tasks 0-9 --inits 10 --first-init 40 --shifted 0 --workers "$WORKERS" \

@@ -63,7 +63,7 @@ def test_identity_mismatch_compares_only_what_is_recorded():
     assert identity_mismatch({"name": "openvla"}, mine) == [
         "name 'scripted', the bundle's 'openvla'"
     ]
-    assert identity_mismatch({"name": "oracle", "version": 1}, oracle_identity()) == []
+    assert identity_mismatch({"name": "oracle", "version": 2}, oracle_identity()) == []
     assert identity_mismatch({"version": 1}, mine) == ["version 2, the bundle's 1"]
 
 

@@ -95,7 +95,7 @@ def test_demos_command_records_successes_with_frames(demo_store, capsys):
 
     ds = RolloutDataset(demo_store)
     assert len(ds) == 2 and ds.successes.all()
-    assert ds.manifest.agent == {"name": "oracle", "version": 1, "config": {"gain": 15.0}}
+    assert ds.manifest.agent == {"name": "oracle", "version": 2, "config": {"gain": 15.0}}
     assert ds.manifest.shifts["protocol"] == "DemoProtocol"
     assert ds.manifest.frames["jpeg_quality"] == 95
     frames = ds.frames(0)
@@ -197,12 +197,44 @@ def test_demo_set_pairs_each_command_with_the_frame_it_was_chosen_on(demo_store,
     from vlascope_gym.data.dataset import RolloutDataset
 
     ds = RolloutDataset(demo_store)
-    assert len(demo_set) == int(ds.lengths.sum())
+    T = int(ds.lengths[0])
+    assert len(demo_set) == int(ds.lengths.sum()) and demo_set.noops_dropped == 0
     assert np.array_equal(demo_set.images[0], openvla_libero_image(ds.frames(0)[0], False))
-    assert np.array_equal(demo_set.commands[: ds.lengths[0]], ds[0].commands)
+    last = openvla_libero_image(ds.frames(0)[T - 1], False)
+    assert np.array_equal(demo_set.images[T - 1], last)
+    assert np.array_equal(demo_set.commands[:T], ds[0].commands)
     assert demo_set.prompts[0][-1] == 29871
     train, held = demo_set.split([1])
     assert set(demo_set.init_states[held]) == {1} and set(demo_set.init_states[train]) == {0}
+
+
+def test_demo_set_can_leave_out_the_oracles_waits_as_openvla_leaves_out_no_ops(demo_store):
+    from vlascope_gym.agents.openvla_preprocessing import openvla_libero_image
+    from vlascope_gym.agents.tinyvla.tokenizer import build_tokenizer
+    from vlascope_gym.data.dataset import RolloutDataset
+    from vlascope_gym.training import load_demo_set
+    from vlascope_gym.training.demo_set import noop_steps
+
+    ds = RolloutDataset(demo_store)
+    # The oracle holds still while its fingers close and open: those steps are no-ops, the
+    # step that changes the gripper is not.
+    waits = [noop_steps(ds[i].commands) for i in range(len(ds))]
+    assert all(w.sum() >= 4 for w in waits)
+    moving = load_demo_set(demo_store, build_tokenizer(), progress=False, drop_noops=True)
+    assert moving.noops_dropped == sum(int(w.sum()) for w in waits)
+    assert len(moving) == int(ds.lengths.sum()) - moving.noops_dropped
+    used = np.flatnonzero(~waits[0])
+    assert np.array_equal(moving.commands[: len(used)], ds[0].commands[used])
+    last = openvla_libero_image(ds.frames(0)[used[-1]], False)
+    assert np.array_equal(moving.images[len(used) - 1], last)
+    assert not noop_steps(moving.trajectories[0]).any()
+    changes = np.flatnonzero(np.diff(ds[0].commands[:, 6]) != 0) + 1
+    # The episode ends on success, once the bowl stands on the plate: one change, the close.
+    assert len(changes) >= 1 and not waits[0][changes].any()
+    with pytest.raises(ValueError, match="drop_noops must be True or False"):
+        load_demo_set(demo_store, build_tokenizer(), progress=False, drop_noops="yes")
+    with pytest.raises(ValueError, match=r"commands must have shape \(T, 7\)"):
+        noop_steps(np.zeros((3, 6)))
 
 
 def test_demo_set_is_the_same_read_on_several_threads(demo_store, demo_set):
@@ -216,11 +248,14 @@ def test_demo_set_is_the_same_read_on_several_threads(demo_store, demo_set):
         load_demo_set(demo_store, build_tokenizer(), progress=False, threads=0)
 
 
-def test_train_bc_learns_and_the_checkpoint_runs_through_openvla_agent(demo_set, tmp_path):
+@pytest.mark.parametrize("featurizer", ["patch", "conv"])
+def test_train_bc_learns_and_the_checkpoint_runs_through_openvla_agent(
+    demo_set, tmp_path, featurizer
+):
     from vlascope_gym.agents import OpenVLAAgent
     from vlascope_gym.training import BCConfig, train_bc
 
-    config = BCConfig(epochs=40, **SMALL)
+    config = BCConfig(epochs=40, featurizer=featurizer, **SMALL)
     result = train_bc(demo_set, tmp_path / "ckpt", config, progress=False, max_steps=60)
     history = result.record["history"]
     assert history[-1]["train_loss"] < 0.8 * history[0]["train_loss"]
@@ -233,6 +268,7 @@ def test_train_bc_learns_and_the_checkpoint_runs_through_openvla_agent(demo_set,
     assert record["config"]["seed"] == 0 and record["wall_time_s"] > 0
 
     config_json = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    assert config_json["featurizer"] == featurizer
     stats = config_json["norm_stats"]["libero_spatial_no_noops"]
     train_trajs = [demo_set.trajectories[0]]  # init state 0; state 1 is validation
     assert np.allclose(stats["action"]["q99"], dataset_statistics(train_trajs)["action"]["q99"])
@@ -281,6 +317,8 @@ def test_train_bc_resumes_exactly(demo_set, tmp_path):
         ({"lr": 5.0}, "lr must be in"),
         ({"epochs": 0}, "epochs must be an int"),
         ({"dtype": "float16"}, "dtype must be"),
+        ({"featurizer": "vit"}, "featurizer must be 'patch' or 'conv'"),
+        ({"featurizer": "conv", "patch_size": 14}, "multiple of 4, got 14"),
     ],
 )
 def test_bc_config_rejects_bad_values(change, message):
@@ -288,6 +326,23 @@ def test_bc_config_rejects_bad_values(change, message):
 
     with pytest.raises(ValueError, match=message):
         BCConfig(**change).validate()
+
+
+def test_bc_command_trains_and_records_the_no_op_choice(demo_store, tmp_path, capsys):
+    from vlascope_gym.data.dataset import RolloutDataset
+    from vlascope_gym.training.demo_set import noop_steps
+
+    small = ["--hidden-size", "32", "--layers", "1", "--heads", "2", "--vision-dim", "16"]
+    small += ["--patch-size", "56", "--batch-size", "8", "--val-init-states", "1"]
+    waits = sum(int(noop_steps(r.commands).sum()) for r in RolloutDataset(demo_store))
+    for flags, dropped in (([], 0), (["--drop-noops"], waits)):
+        out = tmp_path / f"ck{len(flags)}"
+        code = main(["bc", str(demo_store), "--out", str(out), "--max-steps", "2", *small, *flags])
+        assert code == 0
+        assert f"{dropped} no-op steps left out" in capsys.readouterr().out
+        record = json.loads((out / "training.json").read_text())
+        assert record["demonstrations"]["noop_steps_dropped"] == dropped
+        assert json.loads((out / "config.json").read_text())["featurizer"] == "conv"
 
 
 def test_bc_command_refuses_a_store_without_frames(tmp_path, capsys):

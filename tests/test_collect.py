@@ -158,7 +158,7 @@ def test_collect_records_the_protocol(reference):
         assert r.shift["type"] == spec.type and 1 <= r.T <= 10
         assert r.z0.shape == (6,) and r.representations.shape == (r.T, 11)  # the oracle's
     m = ds.manifest
-    assert m.agent == {"name": "oracle", "version": 1, "config": {"gain": 40.0}}
+    assert m.agent == {"name": "oracle", "version": 2, "config": {"gain": 40.0}}
     assert m.env["kwargs"] == {"camera_size": 32, "max_steps": 10, "visual_quality": "fast"}
     assert m.shifts["seed"] == 3 and m.shifts["protocol"] == "ShiftSampler"
 

@@ -516,3 +516,15 @@ def test_an_action_rows_head_decodes_as_a_full_head_with_zero_text_rows(tmp_path
 def test_an_action_rows_head_cannot_be_tied_to_the_input_embedding():
     with pytest.raises(ValueError, match="pass tie_word_embeddings=False"):
         TinyVLA(seed=0, hidden_size=16, action_head_only=True, tie_word_embeddings=True)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"featurizer": "resnet"}, "featurizer must be one of patch, conv, got 'resnet'"),
+        ({"featurizer": "conv", "patch_size": 14}, "multiple of 4, got 14"),
+    ],
+)
+def test_tinyvla_config_names_a_bad_featurizer(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        TinyVLA(seed=0, hidden_size=16, **kwargs)

@@ -169,17 +169,20 @@ def reached(current, target, tol: float) -> bool:
     return bool(np.linalg.norm(np.asarray(target) - np.asarray(current)) < tol)
 
 
-def fingers_settled(previous: np.ndarray | None, current: np.ndarray, phase_steps: int) -> bool:
+def fingers_settled(
+    previous: np.ndarray | None, current: np.ndarray, phase_steps: int, tolerance: float = 2e-4
+) -> bool:
     """Whether the finger joints stopped moving (closed on the rim, or fully open or closed).
 
     ``previous`` and ``current`` are the finger positions one step apart (``previous`` None
-    at a phase's start). Not before the phase's 4th step: the fingers are still at rest the
-    first steps after a new gripper command.
+    at a phase's start); settled is a step's movement below ``tolerance`` (m). Not before
+    the phase's 4th step: the fingers are still at rest the first steps after a new gripper
+    command.
     """
     return (
         phase_steps >= 4
         and previous is not None
-        and float(np.max(np.abs(current - previous))) < 2e-4
+        and float(np.max(np.abs(current - previous))) < tolerance
     )
 
 

@@ -29,10 +29,13 @@ from vlascope_gym.agents.grasp import (
 
 __all__ = ["OracleAgent", "PHASES"]
 
+CLOSING_SETTLED = 3e-3
+"""A closing hand is settled once its fingers move less than this (m) in a step."""
+
 
 def oracle_identity(gain: float = 40.0) -> dict:
     """:attr:`OracleAgent.identity` without an env to build one on."""
-    return {"name": "oracle", "version": 1, "config": {"gain": float(gain)}}
+    return {"name": "oracle", "version": 2, "config": {"gain": float(gain)}}
 
 
 class OracleAgent:
@@ -154,7 +157,12 @@ class OracleAgent:
         elif phase == "close":
             target_pos = np.array([*grasp_xy, rim_top - GRASP_DEPTH])
             gripper_open = False
-            done = self._fingers_settled() or self._phase_steps > 25
+            # Lift once the fingers' last step is under 3 mm (the grasp holds from there;
+            # the fingers take ~12 steps to close on the rim): a policy that learns from
+            # the frames never sees a closed, still hand labelled "wait", so it does not
+            # learn to wait there for good (with the 0.2 mm of the open phase, a cloned
+            # policy closed on the rim and stayed there).
+            done = self._fingers_settled(CLOSING_SETTLED) or self._phase_steps > 25
         elif phase == "lift":
             gripper_open = False
             if self._grasp_offset is None:  # frozen at the grasp: the bowl now rises with us
@@ -187,8 +195,13 @@ class OracleAgent:
 
         error = target_pos - eef
         action = np.zeros(7)
-        action[:3] = np.clip(self.gain * error, -1.0, 1.0)
-        action[3:6] = np.clip(3.0 * self._rotation_error(), -1.0, 1.0)
+        # While the fingers close or open the hand holds still with an exact zero command, as
+        # a teleoperator does: a cloned policy then learns one clean "wait" label for those
+        # frames, not the controller's millimetre corrections (and `vlascope bc --drop-noops`
+        # can find the waits exactly).
+        if phase not in ("close", "release"):
+            action[:3] = np.clip(self.gain * error, -1.0, 1.0)
+            action[3:6] = np.clip(3.0 * self._rotation_error(), -1.0, 1.0)
         g = 1.0 if gripper_open else 0.0  # OpenVLA's convention: 1 = open
         action[6] = -np.sign(2 * g - 1)
         command = action.copy()
@@ -227,9 +240,9 @@ class OracleAgent:
         self._jaw, self._side, self._hold_rotation = plan.jaw, plan.side, plan.rotation
 
     # -------------------------------------------------------------- helpers
-    def _fingers_settled(self) -> bool:
+    def _fingers_settled(self, tolerance: float = 2e-4) -> bool:
         q = self.env.gripper_qpos
-        settled = fingers_settled(self._finger_qpos, q, self._phase_steps)
+        settled = fingers_settled(self._finger_qpos, q, self._phase_steps, tolerance)
         self._finger_qpos = q
         return settled
 

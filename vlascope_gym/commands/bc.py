@@ -67,6 +67,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="initial states held out for validation",
     )
     parser.add_argument(
+        "--featurizer",
+        choices=("patch", "conv"),
+        default=BCConfig.featurizer,
+        help="each image token from a linear embedding of its patch (patch) or from a "
+        "small convolutional stem first (conv; --patch-size a multiple of 4)",
+    )
+    parser.add_argument(
+        "--drop-noops",
+        action="store_true",
+        help="leave out the no-op steps (still hand, unchanged gripper: the oracle's waits "
+        "while its fingers move), as OpenVLA does with its LIBERO data; kept by default, "
+        "since they teach the policy to wait for the fingers",
+    )
+    parser.add_argument(
         "--dtype",
         choices=("float32", "bfloat16"),
         default=BCConfig.dtype,
@@ -101,17 +115,25 @@ def run(args: argparse.Namespace) -> int:
     try:
         options = {name: getattr(args, name) for _, name, _, _ in _CONFIG_FLAGS}
         config = BCConfig(
-            **options, val_init_states=tuple(args.val_init_states), dtype=args.dtype
+            **options,
+            featurizer=args.featurizer,
+            val_init_states=tuple(args.val_init_states),
+            dtype=args.dtype,
         ).validate()
         demos = load_demo_set(
-            args.demos, build_tokenizer(), limit=args.limit, threads=torch.get_num_threads()
+            args.demos,
+            build_tokenizer(),
+            limit=args.limit,
+            threads=torch.get_num_threads(),
+            drop_noops=args.drop_noops,
         )
     except ValueError as err:
         print(f"vlascope bc: {err}")
         return 2
     print(
-        f"{len(demos.rollout_ids)} demonstrations ({len(demos)} steps; {len(demos.dropped)} "
-        f"failed ones dropped); validation on initial states {list(config.val_init_states)}"
+        f"{len(demos.rollout_ids)} demonstrations ({len(demos)} steps, {demos.noops_dropped} "
+        f"no-op steps left out; {len(demos.dropped)} failed ones dropped); validation on "
+        f"initial states {list(config.val_init_states)}"
     )
     try:
         result = train_bc(

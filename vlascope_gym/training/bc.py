@@ -363,6 +363,7 @@ def train_bc(
             "source": source,
             "used": len(demos.rollout_ids),
             "dropped_failed": len(demos.dropped),
+            "noop_steps_dropped": int(demos.noops_dropped),
             "steps": int(len(demos)),
             "train_steps": int(len(train_idx)),
             "val_steps": int(len(demos) - len(train_idx)),

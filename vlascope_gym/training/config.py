@@ -19,6 +19,10 @@ class BCConfig:
         vision_dim: the patch featurizer's width.
         patch_size: patch side on the 224 px image (28: 64 image tokens).
         fused: two featurizers as OpenVLA's DINOv2 + SigLIP, or one.
+        featurizer: ``"conv"`` (a small convolutional stem before each patch's embedding;
+            ``TinyVLAConfig.featurizer``) or ``"patch"`` (the linear embedding alone). On
+            task 0's unseen initial states (40 demonstrations, 15 epochs) conv solved 10 of
+            10 episodes and patch 0 of 10: patch's hand ended 1.5-2 cm off the rim.
         epochs, batch_size: passes over the training steps, examples per step.
         lr, weight_decay, warmup_steps, grad_clip: AdamW with linear warm-up and a cosine
             decay to ``lr / 10``; gradient norm clipping.
@@ -36,6 +40,7 @@ class BCConfig:
     vision_dim: int = 128
     patch_size: int = 28
     fused: bool = False
+    featurizer: str = "conv"
     epochs: int = 8
     batch_size: int = 32
     lr: float = 1e-3
@@ -59,6 +64,13 @@ class BCConfig:
         if 224 % self.patch_size:
             raise ValueError(
                 f"patch_size must divide 224 (e.g. 14, 16, 28, 32), got {self.patch_size}"
+            )
+        if self.featurizer not in ("patch", "conv"):
+            raise ValueError(f"featurizer must be 'patch' or 'conv', got {self.featurizer!r}")
+        if self.featurizer == "conv" and self.patch_size % 4:
+            raise ValueError(
+                f"the conv featurizer needs a patch_size that is a multiple of 4, got "
+                f"{self.patch_size}"
             )
         for name, hi in (("lr", 1.0), ("weight_decay", 10.0), ("grad_clip", 1e3)):
             v = getattr(self, name)
@@ -87,6 +99,7 @@ class BCConfig:
             "vision_dim": self.vision_dim,
             "patch_size": self.patch_size,
             "fused": self.fused,
+            "featurizer": self.featurizer,
             "tie_word_embeddings": False,
             "initializer_range": 0.02,
             "spread_action_rows": False,

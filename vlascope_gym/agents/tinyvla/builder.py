@@ -75,6 +75,7 @@ class TinyVLA:
         patch_size: patch side in pixels of the 224 px image (14 as OpenVLA's ViTs: 256
             image tokens; 28: 64).
         fused: two featurizers on a 6-channel input (OpenVLA's DINOv2 + SigLIP), or one.
+        featurizer: ``"patch"`` or ``"conv"`` (``TinyVLAConfig.featurizer``).
         tie_word_embeddings: share the input and output embeddings (halves the largest
             matrices: the vocabulary is Llama's 32,064 rows).
         initializer_range: standard deviation of the embeddings and position embeddings at
@@ -105,6 +106,7 @@ class TinyVLA:
         *,
         patch_size: int = 14,
         fused: bool = True,
+        featurizer: str = "patch",
         tie_word_embeddings: bool = False,
         initializer_range: float = 1.0,
         spread_action_rows: bool = True,
@@ -139,6 +141,7 @@ class TinyVLA:
             vision_dim=vision_dim,
             patch_size=patch_size,  # TinyVLAConfig checks that it divides the image side
             use_fused_vision_backbone=bool(fused),
+            featurizer=featurizer,  # TinyVLAConfig checks the name and the patch size
             norm_stats=norm_stats if norm_stats is not None else DEFAULT_NORM_STATS,
             initializer_range=float(initializer_range),
             tie_word_embeddings=bool(tie_word_embeddings),

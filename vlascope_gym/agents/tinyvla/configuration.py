@@ -36,6 +36,13 @@ def tiny_llama_config(
     ).to_dict()
 
 
+FEATURIZERS: tuple[str, ...] = ("patch", "conv")
+"""The vision featurizers a :class:`TinyVLAConfig` may name."""
+
+CONV_STEM_STRIDE = 4
+"""The conv featurizer's stem works on a grid this many times finer than the tokens'."""
+
+
 class TinyVLAConfig(PretrainedConfig):
     """Configuration of :class:`TinyVLAForActionPrediction`, with OpenVLA's field names.
 
@@ -47,6 +54,10 @@ class TinyVLAConfig(PretrainedConfig):
         patch_size: patch side (OpenVLA's ViTs: 14, so 256 patches).
         use_fused_vision_backbone: two featurizers on a 6-channel input, as OpenVLA's
             DINOv2 + SigLIP backbone, with Prismatic's 3-layer fused projector.
+        featurizer: ``"patch"``, one linear embedding of each patch's pixels, or
+            ``"conv"``, a small convolutional stem (two 3x3 layers on a grid 4x finer than
+            the tokens') before the patch embedding, so that an image token can say where
+            an edge lies inside its patch (``patch_size`` must then be a multiple of 4).
         norm_stats: OpenVLA's ``{dataset: {"action": {"q01", "q99", "mask", ...}}}``.
         n_action_bins: number of bin edges (256).
         pad_token_id: ``<PAD>`` id (32000).
@@ -68,6 +79,7 @@ class TinyVLAConfig(PretrainedConfig):
         image_size: int = 224,
         patch_size: int = 14,
         use_fused_vision_backbone: bool = True,
+        featurizer: str = "patch",
         norm_stats: dict[str, Any] | None = None,
         n_action_bins: int = N_ACTION_BINS,
         pad_token_id: int = LLAMA_VOCAB_SIZE,
@@ -80,6 +92,15 @@ class TinyVLAConfig(PretrainedConfig):
             raise ValueError(
                 f"image_size ({image_size}) must be a multiple of patch_size ({patch_size})"
             )
+        if featurizer not in FEATURIZERS:
+            raise ValueError(
+                f"featurizer must be one of {', '.join(FEATURIZERS)}, got {featurizer!r}"
+            )
+        if featurizer == "conv" and patch_size % CONV_STEM_STRIDE:
+            raise ValueError(
+                f"the conv featurizer needs a patch_size that is a multiple of "
+                f"{CONV_STEM_STRIDE}, got {patch_size}"
+            )
         if isinstance(text_config, LlamaConfig):
             text_config = text_config.to_dict()
         self.text_config = LlamaConfig(**(text_config or tiny_llama_config()))
@@ -87,6 +108,7 @@ class TinyVLAConfig(PretrainedConfig):
         self.image_size = int(image_size)
         self.patch_size = int(patch_size)
         self.use_fused_vision_backbone = bool(use_fused_vision_backbone)
+        self.featurizer = str(featurizer)
         self.norm_stats = norm_stats
         self.n_action_bins = int(n_action_bins)
         self.pad_to_multiple_of = int(pad_to_multiple_of)

@@ -33,16 +33,39 @@ from vlascope_gym.agents.action_tokens import (
     action_stats,
     unnormalize,
 )
-from vlascope_gym.agents.tinyvla.configuration import TinyVLAConfig
+from vlascope_gym.agents.tinyvla.configuration import CONV_STEM_STRIDE, TinyVLAConfig
+
+
+def _conv_stem(config: TinyVLAConfig) -> nn.Module:
+    """``featurizer="conv"``: a convolution of stride ``patch / 4`` to a grid 4x finer than
+    the tokens', two 3x3 convolutions there, then a 4x4 stride-4 one to the tokens."""
+    c = max(16, config.vision_dim // 4)
+    g = CONV_STEM_STRIDE
+    s = config.patch_size // g
+    return nn.Sequential(
+        nn.Conv2d(3, c, kernel_size=s, stride=s),
+        nn.GELU(),
+        nn.Conv2d(c, c, kernel_size=3, padding=1),
+        nn.GELU(),
+        nn.Conv2d(c, c, kernel_size=3, padding=1),
+        nn.GELU(),
+        nn.Conv2d(c, config.vision_dim, kernel_size=g, stride=g),
+    )
 
 
 class PatchFeaturizer(nn.Module):
-    """Patch embedding (conv, stride = patch) + position embedding + one pre-norm MLP block."""
+    """Patch embedding (conv, stride = patch; after a small conv stem with
+    ``featurizer="conv"``) + position embedding + one pre-norm MLP block."""
 
     def __init__(self, config: TinyVLAConfig) -> None:
         super().__init__()
         d = config.vision_dim
-        self.patch_embed = nn.Conv2d(3, d, kernel_size=config.patch_size, stride=config.patch_size)
+        if getattr(config, "featurizer", "patch") == "conv":
+            self.patch_embed = _conv_stem(config)
+        else:
+            self.patch_embed = nn.Conv2d(
+                3, d, kernel_size=config.patch_size, stride=config.patch_size
+            )
         self.pos_embed = nn.Parameter(torch.zeros(1, config.num_patches, d))
         self.norm = nn.LayerNorm(d)
         self.mlp = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, d))

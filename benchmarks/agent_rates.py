@@ -1,8 +1,7 @@
 """Success rates of an agent on the built-in scene: in distribution and per shift.
 
 Any registered agent (``--agent scripted`` by default; ``--agent openvla --checkpoint DIR``
-for OpenVLA or a TinyVLA checkpoint; ``--agent tinyvla`` for the shipped one), built with
-``vlascope_gym.agents.make``.
+for OpenVLA or a TinyVLA checkpoint), built with ``vlascope_gym.agents.make``.
 
 Rows: ``id`` and the seven shift types; columns: the levels 1-5 (``id`` has one column).
 Each cell is ``rate (successes/episodes)``. In distribution every task runs every initial

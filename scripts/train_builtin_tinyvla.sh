@@ -2,9 +2,10 @@
 # Trains the TinyVLA candidate for the package's learned stand-in from nothing: the oracle's
 # demonstrations on the built-in scene, then behaviour cloning on the CPU, then its success
 # rate in distribution on initial states it never saw. Every step resumes if interrupted:
-# run the script again. (No checkpoint ships yet: this recipe, with the conv featurizer and
-# the oracle's waits kept, solved 10 of 10 unseen episodes trained on one task; the
-# 10-task run has not been made. See the README's "Training TinyVLA by behaviour cloning".)
+# run the script again. (No checkpoint ships: this recipe, with the conv featurizer and the
+# oracle's waits kept, solved 10 of 10 unseen episodes trained on one task, but its 10-task
+# run (27 min of demonstrations, 82 min of training on 2 cores) solved 1 of 100 unseen
+# episodes. See the README's "Training TinyVLA by behaviour cloning".)
 #
 #   scripts/train_builtin_tinyvla.sh [DATA]      (DATA default: vlascope_out/tinyvla)
 #   WORKERS=2 scripts/train_builtin_tinyvla.sh   (episode processes; default 2)
